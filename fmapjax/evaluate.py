@@ -1,0 +1,62 @@
+"""Evaluation: mean geodesic error of point maps, cumulative error curves, plots.
+
+The benchmarks' unit: for a map p2p_21 from shape 2's vertices to shape 1's and ground-truth
+pairs (corr1[k] on shape 1 ↔ corr2[k] on shape 2), the error of pair k is
+dist1(p2p_21[corr2[k]], corr1[k]) / √area1, and the reported figure is its mean × 100.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from fmapjax.errors import InputError
+
+
+def geodesic_errors(p2p_21, corr1, corr2, dist1, sqrt_area1: float) -> np.ndarray:
+    """(K,) per-pair errors ×100 (the paper's unit).
+
+    p2p_21 (n2,) 0-based; corr1, corr2 (K,) 0-based ground-truth pairs; dist1 (n1, n1)
+    geodesic distances on shape 1 (any array supporting `dist1[rows][:, cols]`, e.g. a
+    memory-mapped cache: only the rows of corr1 are read).
+    """
+    p2p_21, corr1, corr2 = (np.asarray(a, dtype=np.int64) for a in (p2p_21, corr1, corr2))
+    if corr1.shape != corr2.shape:
+        raise InputError(f"corr1 {corr1.shape} and corr2 {corr2.shape} differ in length")
+    if corr2.size and (corr2.max() >= p2p_21.shape[0] or corr2.min() < 0):
+        raise InputError("corr2 indexes vertices outside the map's domain")
+    pred = p2p_21[corr2]
+    rows, inverse = np.unique(corr1, return_inverse=True)
+    block = np.asarray(dist1[rows])  # (unique sources, n1)
+    return block[inverse, pred].astype(np.float64) / sqrt_area1 * 100.0
+
+
+def cumulative_curve(errors, thresholds=None) -> tuple[np.ndarray, np.ndarray]:
+    """(thresholds, fraction): share of correspondences with error ≤ each threshold.
+
+    errors in the unit of `geodesic_errors` (×100); thresholds default to 0..25 in 101 steps
+    (the range of the paper's appendix curves).
+    """
+    errors = np.sort(np.asarray(errors, dtype=np.float64).ravel())
+    thresholds = np.linspace(0.0, 25.0, 101) if thresholds is None else np.asarray(thresholds)
+    return thresholds, np.searchsorted(errors, thresholds, side="right") / max(errors.size, 1)
+
+
+def plot_curves(curves: dict, path, title: str = "") -> None:
+    """Write a PNG of cumulative curves {label: (thresholds, fraction)}."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5, 4), dpi=120)
+    for label, (t, f) in curves.items():
+        ax.plot(t / 100.0, f * 100.0, label=label)
+    ax.set_xlabel("geodesic error (fraction of √area)")
+    ax.set_ylabel("% correspondences")
+    ax.set_ylim(0, 100)
+    ax.grid(alpha=0.3)
+    ax.legend()
+    ax.set_title(title)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)

@@ -1,0 +1,182 @@
+"""Functional maps: projection, solvers, and conversion to and from point-to-point maps.
+
+Conventions (pyFM's): shape 1 is the source of functions, shape 2 the target.
+`C12` (k2, k1) maps spectral coefficients on shape 1 to shape 2: `C12 @ A1 ≈ A2`, where
+`A = evecs_trans[:k] @ F` (k, d) projects per-vertex features F (n, d). `p2p_21` (n2,) is
+0-based: `p2p_21[i]` is the vertex of shape 1 matched to vertex i of shape 2, and
+`C12 = evecs_trans2 @ evecs1[p2p_21]`.
+
+Every function handles one pair and is pure JAX: `jax.vmap` batches pairs, `jax.grad`
+differentiates them. Inputs are checked where shapes are known (at trace time) and for
+non-finite values where they are concrete.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from fmapjax.errors import InputError
+
+
+def _check_finite(name: str, x) -> None:
+    """Raise on NaN/inf in a concrete array; tracers (inside jit/grad) pass unchecked."""
+    if isinstance(x, jax.core.Tracer):
+        return
+    if not bool(jnp.isfinite(x).all()):
+        raise InputError(f"{name} contains NaN or inf values")
+
+
+def project(evecs_trans: jax.Array, feats: jax.Array, k: int | None = None) -> jax.Array:
+    """Spectral coefficients A (k, d) = evecs_trans[:k] (k, n) @ feats (n, d)."""
+    kk = evecs_trans.shape[-2] if k is None else k
+    if evecs_trans.ndim != 2 or feats.ndim != 2:
+        raise InputError(f"project expects evecs_trans (k, n) and feats (n, d), got "
+                         f"{evecs_trans.shape} and {feats.shape}")
+    if kk > evecs_trans.shape[0]:
+        raise InputError(f"k={kk} is larger than the basis ({evecs_trans.shape[0]} eigenvectors)")
+    if evecs_trans.shape[1] != feats.shape[0]:
+        raise InputError(f"evecs_trans has {evecs_trans.shape[1]} points but feats has "
+                         f"{feats.shape[0]}")
+    _check_finite("feats", feats)
+    return evecs_trans[:kk] @ feats
+
+
+def _check_pair(A, B):
+    if A.ndim != 2 or B.ndim != 2 or A.shape[1] != B.shape[1]:
+        raise InputError(f"A (k1, d) and B (k2, d) must share d, got {A.shape} and {B.shape}")
+    _check_finite("A", A)
+    _check_finite("B", B)
+
+
+def solve(A: jax.Array, B: jax.Array) -> jax.Array:
+    """C12 (k2, k1) = argmin_C ‖C A − B‖² for A (k1, d), B (k2, d), by least squares."""
+    _check_pair(A, B)
+    return jnp.linalg.lstsq(A.T, B.T)[0].T
+
+
+def laplacian_mask(evals1: jax.Array, evals2: jax.Array) -> jax.Array:
+    """(k2, k1) mask (λ2_i − λ1_j)²: the Laplacian-commutativity penalty of GeomFmaps."""
+    return (evals2[:, None] - evals1[None, :]) ** 2
+
+
+def resolvent_mask(evals1: jax.Array, evals2: jax.Array, gamma: float = 0.5) -> jax.Array:
+    """(k2, k1) resolvent mask (DPFM, ULRSSM) on eigenvalues scaled by their joint max."""
+    scale = jnp.maximum(evals1.max(), evals2.max())
+    g1 = (evals1 / scale) ** gamma
+    g2 = (evals2 / scale) ** gamma
+    g1, g2 = g1[None, :], g2[:, None]
+    re = g2 / (g2 ** 2 + 1) - g1 / (g1 ** 2 + 1)
+    im = 1 / (g2 ** 2 + 1) - 1 / (g1 ** 2 + 1)
+    return re ** 2 + im ** 2
+
+
+def solve_regularised(A: jax.Array, B: jax.Array, mask: jax.Array, alpha: float) -> jax.Array:
+    """C12 (k2, k1) = argmin_C ‖C A − B‖² + α Σ_ij mask_ij C_ij², exactly.
+
+    The penalty is separable by rows, so row i solves (A Aᵀ + α diag(mask_i)) c_i = A b_i:
+    k2 small systems, vectorised.
+    """
+    _check_pair(A, B)
+    if mask.shape != (B.shape[0], A.shape[0]):
+        raise InputError(f"mask must be (k2, k1) = {(B.shape[0], A.shape[0])}, got {mask.shape}")
+    gram = A @ A.T  # (k1, k1)
+    rhs = B @ A.T  # (k2, k1): row i is A b_i
+    systems = gram[None] + alpha * jax.vmap(jnp.diag)(mask)  # (k2, k1, k1)
+    return jnp.linalg.solve(systems, rhs[..., None])[..., 0]
+
+
+# --------------------------------------------------------------------------------------
+# Point-to-point maps
+
+
+@functools.partial(jax.jit, static_argnames=("chunk",))
+def nn_query(x: jax.Array, y: jax.Array, chunk: int = 1024) -> jax.Array:
+    """(m,) index of the nearest row of x (n, k) for each row of y (m, k), Euclidean.
+
+    Brute force by ‖x‖² − 2 y·x, `chunk` query rows at a time so memory is O(chunk · n).
+    """
+    m = y.shape[0]
+    chunk = min(chunk, m)
+    pad = (-m) % chunk
+    yp = jnp.pad(y, ((0, pad), (0, 0))).reshape(-1, chunk, y.shape[1])
+    xx = (x * x).sum(1)
+
+    def one(yc):
+        return jnp.argmin(xx[None, :] - 2.0 * yc @ x.T, axis=1)
+
+    return jax.lax.map(one, yp).reshape(-1)[:m]
+
+
+def default_chunk(n1: int) -> int:
+    """Query rows per chunk so one chunk's distance block stays near 64 MB of float32."""
+    return int(max(64, min(4096, 2 ** 24 // max(n1, 1))))
+
+
+def to_p2p(C12: jax.Array, evecs1: jax.Array, evecs2: jax.Array) -> jax.Array:
+    """p2p_21 (n2,): each vertex of shape 2 → nearest row of evecs1[:, :k1] C12ᵀ (n1, k2).
+
+    C12 (k2, k1); evecs1 (n1, ≥k1), evecs2 (n2, ≥k2).
+    """
+    k2, k1 = C12.shape
+    if k1 > evecs1.shape[1] or k2 > evecs2.shape[1]:
+        raise InputError(f"C12 {C12.shape} needs at least {k1} and {k2} eigenvectors, "
+                         f"got {evecs1.shape[1]} and {evecs2.shape[1]}")
+    emb1 = evecs1[:, :k1] @ C12.T
+    return nn_query(emb1, evecs2[:, :k2], chunk=default_chunk(evecs1.shape[0]))
+
+
+def from_p2p(p2p_21: jax.Array, evecs1: jax.Array, evecs_trans2: jax.Array) -> jax.Array:
+    """C12 (k2, k1) = evecs_trans2 (k2, n2) @ evecs1[p2p_21] (n2, k1): the map's pullback
+    projected with shape 2's mass matrix."""
+    return evecs_trans2 @ evecs1[p2p_21]
+
+
+# --------------------------------------------------------------------------------------
+# Regularised solve with implicit differentiation (jaxopt, imported only here)
+
+
+def orthogonality_energy(C: jax.Array) -> jax.Array:
+    """‖CᵀC − I‖²."""
+    return ((C.T @ C - jnp.eye(C.shape[1], dtype=C.dtype)) ** 2).sum()
+
+
+def bijectivity_energy(C12: jax.Array, C21: jax.Array) -> jax.Array:
+    """‖C12 C21 − I‖² for a given reverse map C21 (k1, k2)."""
+    return ((C12 @ C21 - jnp.eye(C12.shape[0], dtype=C12.dtype)) ** 2).sum()
+
+
+def commutativity_energy(C12: jax.Array, evals1: jax.Array, evals2: jax.Array) -> jax.Array:
+    """‖C12 Λ1 − Λ2 C12‖² = Σ_ij (λ2_i − λ1_j)² C_ij²."""
+    return (laplacian_mask(evals1, evals2) * C12 ** 2).sum()
+
+
+def solve_implicit(A: jax.Array, B: jax.Array, reg, alpha: float, *reg_args,
+                   init: jax.Array | None = None, maxiter: int = 500,
+                   tol: float = 1e-9) -> jax.Array:
+    """C12 = argmin_C ‖C A − B‖² + α reg(C, *reg_args), by L-BFGS (jaxopt), differentiable
+    in A, B, α and reg_args through the optimality conditions (implicit function theorem),
+    not through the iterations. `reg` is any smooth energy, e.g. `commutativity_energy`
+    (with evals1, evals2), `orthogonality_energy`, `bijectivity_energy` (with C21).
+    Call it under `jax.jit`: eager jaxopt is very slow. Starts from the closed form of the
+    unregularised problem unless `init` is given.
+    """
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=".*JAXopt is no longer maintained.*",
+                                category=DeprecationWarning)
+        import jaxopt
+
+    _check_pair(A, B)
+
+    def objective(C, A, B, alpha, *reg_args):
+        return ((C @ A - B) ** 2).sum() + alpha * reg(C, *reg_args)
+
+    solver = jaxopt.LBFGS(fun=objective, maxiter=maxiter, tol=tol, implicit_diff=True)
+    C0 = solve(A, B) if init is None else init
+    return solver.run(C0, A, B, alpha, *reg_args).params
+

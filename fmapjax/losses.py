@@ -1,0 +1,110 @@
+"""Unsupervised, supervised and partial functional-map losses, one pair at a time.
+
+Each function takes one pair's maps and returns a scalar; `jax.vmap` over a batch of pairs
+and a mean give the batch loss. Norms are squared Frobenius norms (sums, not means), as in
+the paper.
+
+Eigenvalue scaling (E3): the paper uses raw eigenvalues of its shapes. Raw eigenvalues
+scale as 1/area, so the weight 0.001 only means something at a fixed scale; `fmap_loss`
+takes whichever eigenvalues it is given, and the training config states which (raw on
+unit-area shapes, or divided by their maximum).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+
+from fmapjax.fmap import (bijectivity_energy, commutativity_energy, from_p2p,
+                          orthogonality_energy)
+
+
+def bijectivity(C12: jax.Array, C21: jax.Array) -> jax.Array:
+    """E1 = ‖C12 C21 − I‖² + ‖C21 C12 − I‖²."""
+    return bijectivity_energy(C12, C21) + bijectivity_energy(C21, C12)
+
+
+def orthogonality(C12: jax.Array, C21: jax.Array) -> jax.Array:
+    """E2 = ‖C12ᵀ C12 − I‖² + ‖C21ᵀ C21 − I‖²."""
+    return orthogonality_energy(C12) + orthogonality_energy(C21)
+
+
+def laplacian_commutativity(C12, C21, evals1, evals2) -> jax.Array:
+    """E3 = ‖C12 Λ1 − Λ2 C12‖² + ‖C21 Λ2 − Λ1 C21‖²; evals1 (k1,), evals2 (k2,)."""
+    return commutativity_energy(C12, evals1, evals2) + commutativity_energy(C21, evals2, evals1)
+
+
+@dataclasses.dataclass(frozen=True)
+class LossWeights:
+    """Weights of the paper's unsupervised loss L = w1 E1 + w2 E2 + w3 E3 (defaults: the
+    paper's 1, 1, 0.001). Set a weight to 0 to switch its term off (the ablations)."""
+
+    bijectivity: float = 1.0
+    orthogonality: float = 1.0
+    laplacian: float = 1e-3
+
+
+def fmap_loss(C12, C21, evals1, evals2, weights: LossWeights = LossWeights()):
+    """(L, terms) for one pair: L the weighted sum, terms a dict of E1, E2, E3."""
+    terms = {
+        "bijectivity": bijectivity(C12, C21),
+        "orthogonality": orthogonality(C12, C21),
+        "laplacian": laplacian_commutativity(C12, C21, evals1, evals2),
+    }
+    total = sum(getattr(weights, name) * value for name, value in terms.items())
+    return total, terms
+
+
+def supervised(C12: jax.Array, C12_gt: jax.Array) -> jax.Array:
+    """GeomFmaps' supervised loss ‖C12 − C12_gt‖²; C12_gt from `fmap.from_p2p` of the GT."""
+    return ((C12 - C12_gt) ** 2).sum()
+
+
+def soft_p2p(C12: jax.Array, evecs1: jax.Array, evecs2: jax.Array) -> jax.Array:
+    """P21 (n2, n1) soft map of Unsup-FMNet: |Φ2 C12 Φ1ᵀ| with rows normalised to sum 1."""
+    P = jnp.abs(evecs2[:, : C12.shape[0]] @ C12 @ evecs1[:, : C12.shape[1]].T)
+    return P / (P.sum(1, keepdims=True) + 1e-12)
+
+
+def unsup_fmnet(C12, evecs1, evecs2, dist1, dist2) -> jax.Array:
+    """Unsup-FMNet's geodesic-distortion loss mean((P21 D1 P21ᵀ − D2)²) (Halimi et al. 2019),
+    on sampled points: evecs (n, k) rows and geodesic matrices dist1 (n1, n1), dist2 (n2, n2)
+    of those points."""
+    P = soft_p2p(C12, evecs1, evecs2)
+    return ((P @ dist1 @ P.T - dist2) ** 2).mean()
+
+
+def supervised_from_p2p(C12, p2p_21, evecs1, evecs_trans2) -> jax.Array:
+    """`supervised` with the ground truth given as a point map p2p_21 (n2,)."""
+    k2, k1 = C12.shape
+    return supervised(C12, from_p2p(p2p_21, evecs1[:, :k1], evecs_trans2[:k2]))
+
+
+# --------------------------------------------------------------------------------------
+# Partial shapes
+
+
+def partial_rank(evals_partial, evals_full, cap: int = 40) -> int:
+    """r = #{i : λ_partial_i < max_j λ_full_j}, capped: how many eigenfunctions of the
+    partial shape the full shape's basis can express (a partial shape's spectrum is
+    sparser). Concrete arrays only: r sets static shapes."""
+    return int(min(cap, int((jnp.asarray(evals_partial) < jnp.max(evals_full)).sum())))
+
+
+def partial_alignment(A_partial: jax.Array, B_full: jax.Array) -> jax.Array:
+    """X (k, r) = argmin_X ‖A_r − Xᵀ B‖² for A_r (r, d) on the partial shape's first r
+    eigenfunctions and B (k, d) on the full shape's."""
+    return jnp.linalg.lstsq(B_full.T, A_partial.T)[0]
+
+
+def off_diagonal(X: jax.Array, evals_full: jax.Array) -> jax.Array:
+    """off(Xᵀ Λ X): sum of squared off-diagonal entries, X (k, r), evals_full (k,)."""
+    G = X.T @ (evals_full[:, None] * X)
+    return (G ** 2).sum() - (jnp.diag(G) ** 2).sum()
+
+
+def partial_loss(A_partial, B_full, evals_full) -> jax.Array:
+    """The partial-matching loss off(XᵀΛX) with X from `partial_alignment`."""
+    return off_diagonal(partial_alignment(A_partial, B_full), evals_full)

@@ -1,0 +1,221 @@
+"""Triangle meshes: an immutable type, validated file I/O, normalisation, rigid transforms.
+
+Everything here is NumPy (float64 geometry). File I/O goes through libigl and is the only
+side effect; every other function returns a new `Mesh`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from fmapjax.errors import MeshError
+
+SUPPORTED_SUFFIXES = (".off", ".obj", ".ply")
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Mesh:
+    """A triangle mesh.
+
+    Attributes:
+      vertices: (n, 3) float64 positions.
+      faces: (m, 3) int64, 0-based vertex indices.
+      name: where the mesh came from (a file path or a generator's name), used in errors.
+      kept: (n,) int64, row of each vertex in the source file (after unreferenced vertices
+        were dropped), or None when the rows are the file's own. Outputs that promise "one
+        line per vertex of the file" use it to map back.
+    """
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    name: str = ""
+    kept: np.ndarray | None = None
+
+    @property
+    def n_vertices(self) -> int:
+        return int(self.vertices.shape[0])
+
+    @property
+    def n_faces(self) -> int:
+        return int(self.faces.shape[0])
+
+    def replace(self, **changes) -> "Mesh":
+        return dataclasses.replace(self, **changes)
+
+
+# --------------------------------------------------------------------------------------
+# Geometry helpers
+
+
+def face_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(m,) area of each triangle."""
+    e1 = vertices[faces[:, 1]] - vertices[faces[:, 0]]
+    e2 = vertices[faces[:, 2]] - vertices[faces[:, 0]]
+    return 0.5 * np.linalg.norm(np.cross(e1, e2), axis=1)
+
+
+def area(mesh: Mesh) -> float:
+    """Total surface area."""
+    return float(face_areas(mesh.vertices, mesh.faces).sum())
+
+
+def edges(faces: np.ndarray) -> np.ndarray:
+    """(3m, 2) directed half-edges (i, j) of every face, in face order."""
+    return np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]], axis=0)
+
+
+def nonmanifold_edge_count(faces: np.ndarray) -> int:
+    """Number of undirected edges shared by more than two faces."""
+    e = np.sort(edges(faces), axis=1)
+    _, counts = np.unique(e, axis=0, return_counts=True)
+    return int((counts > 2).sum())
+
+
+# --------------------------------------------------------------------------------------
+# Validation and I/O
+
+
+def validate(vertices, faces, name: str = "<array>") -> Mesh:
+    """Check raw arrays and return a clean `Mesh`.
+
+    Errors (`MeshError`, naming `name`): no faces (point clouds are not supported),
+    non-finite coordinates, face indices out of range, zero-area faces. Unreferenced vertices
+    are dropped; `Mesh.kept` then maps the kept rows back to the input's rows. Non-manifold
+    edges only warn: the cotangent Laplacian is still defined on them.
+    """
+    vertices = np.asarray(vertices, dtype=np.float64)
+    faces = np.asarray(faces)
+    if vertices.ndim != 2 or vertices.shape[1] != 3 or vertices.shape[0] == 0:
+        raise MeshError(f"{name}: expected vertices of shape (n, 3), got {vertices.shape}")
+    if faces.size == 0:
+        raise MeshError(
+            f"{name}: the file has no faces; point clouds are not supported "
+            "(the cotangent Laplacian needs a triangle mesh)"
+        )
+    if faces.ndim != 2 or faces.shape[1] != 3:
+        raise MeshError(f"{name}: expected triangular faces of shape (m, 3), got {faces.shape}")
+    if not np.issubdtype(faces.dtype, np.integer):
+        raise MeshError(f"{name}: face indices must be integers, got {faces.dtype}")
+    faces = faces.astype(np.int64)
+    if not np.isfinite(vertices).all():
+        bad = int((~np.isfinite(vertices).all(axis=1)).sum())
+        raise MeshError(f"{name}: {bad} vertices have non-finite (NaN or inf) coordinates")
+    n = vertices.shape[0]
+    if faces.min() < 0 or faces.max() >= n:
+        bad = int(((faces < 0) | (faces >= n)).any(axis=1).sum())
+        raise MeshError(
+            f"{name}: {bad} faces index vertices outside 0..{n - 1} "
+            f"(indices range {faces.min()}..{faces.max()})"
+        )
+    fa = face_areas(vertices, faces)
+    scale = np.ptp(vertices, axis=0).max() ** 2
+    degenerate = fa <= 1e-14 * max(scale, 1e-300)
+    if degenerate.any():
+        first = int(np.flatnonzero(degenerate)[0])
+        raise MeshError(
+            f"{name}: {int(degenerate.sum())} degenerate (zero-area) faces, "
+            f"the first is face {first} = {faces[first].tolist()}"
+        )
+    used = np.zeros(n, dtype=bool)
+    used[faces.ravel()] = True
+    kept = None
+    if not used.all():
+        kept = np.flatnonzero(used)
+        remap = np.full(n, -1, dtype=np.int64)
+        remap[kept] = np.arange(kept.size)
+        vertices, faces = vertices[kept], remap[faces]
+    nm = nonmanifold_edge_count(faces)
+    if nm:
+        warnings.warn(f"{name}: {nm} non-manifold edges (kept; results may degrade there)",
+                      stacklevel=2)
+    return Mesh(vertices=vertices, faces=faces, name=name, kept=kept)
+
+
+def read_mesh(path: str | os.PathLike) -> Mesh:
+    """Read and validate an `.off`, `.obj` or `.ply` triangle mesh (see `validate`)."""
+    import igl
+
+    path = Path(path)
+    if not path.is_file():
+        raise MeshError(f"{path}: no such file")
+    if path.suffix.lower() not in SUPPORTED_SUFFIXES:
+        raise MeshError(f"{path}: unsupported format {path.suffix!r}; use one of "
+                        f"{', '.join(SUPPORTED_SUFFIXES)}")
+    try:
+        vertices, faces = igl.read_triangle_mesh(str(path))
+    except Exception as exc:  # libigl raises RuntimeError with no detail worth keeping
+        raise MeshError(f"{path}: unreadable as a {path.suffix} mesh ({exc})") from None
+    if vertices.size == 0:
+        raise MeshError(f"{path}: unreadable or empty (no vertices)")
+    return validate(vertices, faces, name=str(path))
+
+
+def write_mesh(path: str | os.PathLike, mesh: Mesh) -> None:
+    """Write `mesh` as `.off`, `.obj` or `.ply` (by suffix); the parent folder must exist."""
+    import igl
+
+    path = Path(path)
+    if path.suffix.lower() not in SUPPORTED_SUFFIXES:
+        raise MeshError(f"{path}: unsupported format {path.suffix!r}")
+    if not igl.write_triangle_mesh(str(path), mesh.vertices, mesh.faces):
+        raise MeshError(f"{path}: could not write")
+
+
+# --------------------------------------------------------------------------------------
+# Normalisation and rigid transforms
+
+
+def centroid(mesh: Mesh) -> np.ndarray:
+    """(3,) area-weighted centroid of the surface."""
+    fa = face_areas(mesh.vertices, mesh.faces)
+    centres = mesh.vertices[mesh.faces].mean(axis=1)
+    return (fa[:, None] * centres).sum(0) / fa.sum()
+
+
+def center(mesh: Mesh) -> Mesh:
+    """Translate so that the area-weighted centroid is at the origin."""
+    return mesh.replace(vertices=mesh.vertices - centroid(mesh))
+
+
+def scale_to_area(mesh: Mesh, target: float = 1.0) -> Mesh:
+    """Scale uniformly about the origin so the total area is `target`."""
+    return mesh.replace(vertices=mesh.vertices * np.sqrt(target / area(mesh)))
+
+
+def normalise(mesh: Mesh, target_area: float = 1.0) -> Mesh:
+    """Centre, then scale to `target_area` (the convention of the datasets' loaders)."""
+    return scale_to_area(center(mesh), target_area)
+
+
+def rotation_matrix(axis: str | np.ndarray, degrees: float) -> np.ndarray:
+    """(3, 3) right-handed rotation by `degrees` about `axis` ('x', 'y', 'z' or a 3-vector)."""
+    if isinstance(axis, str):
+        axis = {"x": [1.0, 0, 0], "y": [0, 1.0, 0], "z": [0, 0, 1.0]}[axis.lower()]
+    u = np.asarray(axis, dtype=np.float64)
+    u = u / np.linalg.norm(u)
+    t = np.deg2rad(degrees)
+    k = np.array([[0, -u[2], u[1]], [u[2], 0, -u[0]], [-u[1], u[0], 0]])
+    return np.eye(3) + np.sin(t) * k + (1 - np.cos(t)) * (k @ k)
+
+
+def random_rotation(rng: np.random.Generator) -> np.ndarray:
+    """(3, 3) rotation drawn uniformly from SO(3)."""
+    q = rng.normal(size=4)
+    w, x, y, z = q / np.linalg.norm(q)
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def rotate(mesh: Mesh, rotation: np.ndarray, about: np.ndarray | None = None) -> Mesh:
+    """Apply `rotation` (3, 3) to every vertex (x ↦ R (x − about) + about; about = origin)."""
+    rotation = np.asarray(rotation, dtype=np.float64)
+    about = np.zeros(3) if about is None else np.asarray(about, dtype=np.float64)
+    return mesh.replace(vertices=(mesh.vertices - about) @ rotation.T + about)

@@ -1,0 +1,151 @@
+"""Cotangent Laplacian, lumped mass, the Laplace–Beltrami eigenbasis and its on-disk cache.
+
+Conventions: the stiffness matrix `L` is positive semi-definite (libigl's `cotmatrix` is
+negative, so it is negated); `mass` is the lumped Voronoi mass (libigl's
+`MASSMATRIX_TYPE_VORONOI`), a vector. Eigenpairs solve `L φ = λ M φ`, ascending, with
+`φᵀ M φ = I`. Computation is float64; cached arrays are stored float32.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from fmapjax.errors import InputError
+from fmapjax.mesh import Mesh
+
+CACHE_VERSION = 1
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Spectrum:
+    """First k eigenpairs of one shape.
+
+    Attributes:
+      evals: (k,) ascending eigenvalues, evals[0] ≈ 0.
+      evecs: (n, k) M-orthonormal eigenvectors.
+      mass: (n,) lumped mass (vertex areas).
+    """
+
+    evals: np.ndarray
+    evecs: np.ndarray
+    mass: np.ndarray
+
+    @property
+    def k(self) -> int:
+        return int(self.evals.shape[0])
+
+    @property
+    def evecs_trans(self) -> np.ndarray:
+        """(k, n) evecsᵀ M: projects a per-vertex function onto the basis."""
+        return (self.evecs * self.mass[:, None]).T
+
+    def truncate(self, k: int) -> "Spectrum":
+        if k > self.k:
+            raise InputError(f"k={k} exceeds the {self.k} eigenpairs available")
+        return Spectrum(self.evals[:k], self.evecs[:, :k], self.mass)
+
+
+def laplacian(mesh: Mesh) -> tuple[sp.csc_matrix, np.ndarray]:
+    """Cotangent stiffness L (n, n), PSD with zero row sums, and Voronoi mass (n,)."""
+    import igl
+
+    stiffness = -igl.cotmatrix(mesh.vertices, mesh.faces)
+    mass = igl.massmatrix(mesh.vertices, mesh.faces, igl.MASSMATRIX_TYPE_VORONOI)
+    return sp.csc_matrix(stiffness), np.asarray(mass.diagonal(), dtype=np.float64)
+
+
+def eigenpairs(mesh: Mesh, k: int) -> Spectrum:
+    """First `k` eigenpairs of L φ = λ M φ by shift-invert Lanczos (float64).
+
+    The shift starts just below zero (L is singular) and grows tenfold on each failure.
+    """
+    if k < 1 or k >= mesh.n_vertices:
+        raise InputError(f"k={k} must be in 1..{mesh.n_vertices - 1} for {mesh.name or 'mesh'}")
+    stiffness, mass = laplacian(mesh)
+    m = sp.diags(mass).tocsc()
+    # The shift scales with the spectrum: λ ~ 1/area, so a unit-free relative shift.
+    scale = 1.0 / mass.sum()
+    last = None
+    for shift in (1e-5, 1e-4, 1e-3, 1e-2):
+        try:
+            evals, evecs = spla.eigsh(stiffness, k=k, M=m, sigma=-shift * scale, which="LM",
+                                      tol=1e-10)
+            break
+        except (RuntimeError, spla.ArpackError, spla.ArpackNoConvergence) as exc:
+            last = exc
+    else:
+        raise RuntimeError(f"{mesh.name}: eigsh failed for every shift ({last})")
+    order = np.argsort(evals)
+    evals, evecs = np.clip(evals[order], 0.0, None), evecs[:, order]
+    # Fix each vector's sign so cached and recomputed bases agree.
+    signs = np.sign(evecs[np.abs(evecs).argmax(axis=0), np.arange(k)])
+    return Spectrum(evals, evecs * signs, mass)
+
+
+# --------------------------------------------------------------------------------------
+# Cache
+
+
+def default_cache_dir() -> Path:
+    return Path(os.environ.get("FMAPJAX_CACHE", Path.home() / ".cache" / "fmapjax"))
+
+
+def mesh_key(mesh: Mesh, *extra) -> str:
+    """Hex digest of the geometry, connectivity and any settings in `extra`."""
+    h = hashlib.sha256()
+    h.update(np.ascontiguousarray(mesh.vertices, dtype=np.float64).tobytes())
+    h.update(np.ascontiguousarray(mesh.faces, dtype=np.int64).tobytes())
+    h.update(repr((CACHE_VERSION,) + extra).encode())
+    return h.hexdigest()[:32]
+
+
+def atomic_save(path: Path, save) -> None:
+    """Call `save(file)` on a temporary file beside `path`, then rename it over `path`."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=path.suffix + ".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            save(f)
+        os.replace(tmp, path)
+    except BaseException:
+        os.unlink(tmp)
+        raise
+
+
+def _load_cached(path: Path, n: int) -> Spectrum | None:
+    try:
+        with np.load(path) as z:
+            evals, evecs, mass = z["evals"], z["evecs"], z["mass"]
+    except Exception:  # truncated, corrupt, or written by something else
+        return None
+    ok = (evals.ndim == 1 and evecs.shape == (n, evals.shape[0]) and mass.shape == (n,)
+          and np.isfinite(evals).all() and np.isfinite(evecs).all() and np.isfinite(mass).all())
+    return Spectrum(evals, evecs, mass) if ok else None
+
+
+def cached_eigenpairs(mesh: Mesh, k: int, cache_dir: str | os.PathLike | None = None,
+                      ) -> Spectrum:
+    """`eigenpairs(mesh, k)` through a per-shape `.npz` cache, returned as float32.
+
+    The key hashes vertices, faces and settings; a cache holding fewer than `k` pairs, or a
+    corrupt or truncated file, is recomputed and replaced.
+    """
+    cache_dir = default_cache_dir() if cache_dir is None else Path(cache_dir)
+    path = cache_dir / "spectra" / f"{mesh_key(mesh, 'voronoi')}.npz"
+    hit = _load_cached(path, mesh.n_vertices) if path.exists() else None
+    if hit is not None and hit.k >= k:
+        return hit.truncate(k)
+    spec = eigenpairs(mesh, k)
+    spec = Spectrum(spec.evals.astype(np.float32), spec.evecs.astype(np.float32),
+                    spec.mass.astype(np.float32))
+    atomic_save(path, lambda f: np.savez(f, evals=spec.evals, evecs=spec.evecs,
+                                         mass=spec.mass))
+    return spec
