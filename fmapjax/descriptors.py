@@ -39,3 +39,48 @@ def wks(evals: jax.Array, evecs: jax.Array, n_energies: int = 100,
 def normalise(descr: jax.Array, mass: jax.Array) -> jax.Array:
     """Scale each column to unit L2(M) norm, so descriptors weigh alike in a fit."""
     return descr / jnp.sqrt((mass[:, None] * descr ** 2).sum(0, keepdims=True))
+
+
+# --------------------------------------------------------------------------------------
+# Operators of descriptors in the reduced basis (pyFM's descriptor-preservation terms)
+
+
+def multiplication_operators(descr: jax.Array, evecs: jax.Array, mass: jax.Array) -> jax.Array:
+    """(t, k, k) Φᵀ M diag(f) Φ for each descriptor column f of descr (n, t)."""
+    return jnp.einsum("nk,nt,nl->tkl", evecs * mass[:, None], descr, evecs)
+
+
+def face_gradient_basis(vertices, faces):
+    """(m, 3, 3) gradient of each face's three hat functions, and (m, 3) unit normals.
+
+    grad[t, a] is ∇φ of the a-th vertex of face t: n × (opposite edge) / (2 area).
+    """
+    import numpy as np
+
+    v = vertices[faces]  # (m, 3, 3)
+    n = np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0])
+    dbl_area = np.linalg.norm(n, axis=1, keepdims=True)
+    n = n / dbl_area
+    opposite = np.stack([v[:, 2] - v[:, 1], v[:, 0] - v[:, 2], v[:, 1] - v[:, 0]], 1)
+    grad = np.cross(n[:, None, :], opposite) / dbl_area[:, :, None]
+    return grad, n, dbl_area[:, 0] / 2
+
+
+def orientation_operators(descr, evecs, vertices, faces) -> jax.Array:
+    """(t, k, k) O_f[i, j] = ∫ φ_i ⟨n × ∇f, ∇φ_j⟩ dA for each descriptor column f (n, t).
+
+    Its sign flips under a reflection, so `C O1_f ≈ O2_f C` prefers orientation-preserving
+    maps (Ren et al. 2018, pyFM's `w_orient`). Integrated per face: face area × mean of φ_i
+    over the face's vertices × the constant in-face inner product.
+    """
+    import numpy as np
+
+    grad, n, face_area = face_gradient_basis(np.asarray(vertices), np.asarray(faces))
+    grad, n, face_area = jnp.asarray(grad), jnp.asarray(n), jnp.asarray(face_area)
+    phi_f = evecs[faces]  # (m, 3, k)
+    grad_phi = jnp.einsum("mad,mak->mdk", grad, phi_f)  # (m, 3, k): ∇φ_j per face
+    grad_f = jnp.einsum("mad,mat->mdt", grad, descr[faces])  # (m, 3, t)
+    rot = jnp.cross(n[:, :, None], grad_f, axisa=1, axisb=1, axisc=1)  # (m, 3, t)
+    inner = jnp.einsum("mdt,mdk->mtk", rot, grad_phi)  # (m, t, k)
+    weighted_phi = face_area[:, None] * phi_f.mean(1)  # (m, k)
+    return jnp.einsum("mi,mtj->tij", weighted_phi, inner)

@@ -89,6 +89,33 @@ def solve_regularised(A: jax.Array, B: jax.Array, mask: jax.Array, alpha: float)
     return jnp.linalg.solve(systems, rhs[..., None])[..., 0]
 
 
+
+def solve_quadratic(A, B, mask=None, alpha=0.0, ops1=None, ops2=None, beta=0.0):
+    """C12 (k2, k1) = argmin ‖C A − B‖² + α Σ mask_ij C_ij² + β Σ_f ‖C X_f − Y_f C‖², exactly.
+
+    X_f = ops1 (t, k1, k1), Y_f = ops2 (t, k2, k2) are operators that the map should
+    commute with (descriptor multiplication or orientation operators, Nogneng &
+    Ovsjanikov 2017, Ren et al. 2018). Every term is quadratic in C, so the minimiser solves
+    one (k2 k1)-square linear system (900 unknowns at k = 30) instead of an iterative fit.
+    """
+    _check_pair(A, B)
+    k1, k2 = A.shape[0], B.shape[0]
+    I1, I2 = jnp.eye(k1, dtype=A.dtype), jnp.eye(k2, dtype=A.dtype)
+    # Row-major vec: vec(C X) = (I ⊗ Xᵀ) vec C and vec(Y C) = (Y ⊗ I) vec C.
+    H = jnp.kron(I2, A @ A.T)
+    g = (B @ A.T).ravel()
+    if mask is not None:
+        H = H + alpha * jnp.diag(mask.ravel())
+    if ops1 is not None:
+        X, Y = ops1, ops2
+        XXt = jnp.einsum("tab,tcb->ac", X, X)
+        YtY = jnp.einsum("tba,tbc->ac", Y, Y)
+        YX = jnp.einsum("tab,tcd->acbd", Y, X).reshape(k2 * k1, k2 * k1)
+        YtXt = jnp.einsum("tba,tdc->acbd", Y, X).reshape(k2 * k1, k2 * k1)
+        H = H + beta * (jnp.kron(I2, XXt) + jnp.kron(YtY, I1) - YX - YtXt)
+    return jnp.linalg.solve(H, g).reshape(k2, k1)
+
+
 # --------------------------------------------------------------------------------------
 # Point-to-point maps
 

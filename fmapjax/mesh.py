@@ -162,7 +162,11 @@ def write_mesh(path: str | os.PathLike, mesh: Mesh) -> None:
     path = Path(path)
     if path.suffix.lower() not in SUPPORTED_SUFFIXES:
         raise MeshError(f"{path}: unsupported format {path.suffix!r}")
-    if not igl.write_triangle_mesh(str(path), mesh.vertices, mesh.faces):
+    try:
+        ok = igl.write_triangle_mesh(str(path), mesh.vertices, mesh.faces)
+    except Exception as exc:
+        raise MeshError(f"{path}: could not write ({exc})") from None
+    if ok is False:
         raise MeshError(f"{path}: could not write")
 
 

@@ -21,15 +21,21 @@ class AxiomaticConfig:
     """Settings of the axiomatic pipeline (pyFM Quickstart's where they exist).
 
     k: size of the fitted map; k_descr: eigenpairs behind the WKS; n_descr energies, every
-    `descr_step`-th kept; alpha: weight of the Laplacian penalty of `mask`
-    ('resolvent' or 'laplacian'); ZoomOut from k to `zoomout_k` in steps of `zoomout_step`.
+    `descr_step`-th kept. The fit minimises w_descr (descriptor preservation) + w_lap
+    (Laplacian penalty with `mask`, 'resolvent' or 'laplacian') + w_dcomm (commutativity
+    with the descriptors' multiplication operators) + w_orient (with their orientation
+    operators), each term divided by its scale at C = 0 or C = I so the weights are
+    relative. ZoomOut from k to `zoomout_k` in steps of `zoomout_step`.
     """
 
     k: int = 30
     k_descr: int = 100
     n_descr: int = 100
     descr_step: int = 2
-    alpha: float = 1e-1
+    w_descr: float = 1.0
+    w_lap: float = 0.1
+    w_dcomm: float = 1.0
+    w_orient: float = 1.0
     mask: str = "resolvent"
     zoomout_k: int = 110
     zoomout_step: int = 5
@@ -56,18 +62,61 @@ class Match:
         return self.p2p_21 if self.p2p_21_zo is None else self.p2p_21_zo
 
 
-def spectrum(mesh: Mesh, k: int, cache_dir=None) -> Spectrum:
-    """Eigenpairs of `mesh` after centring and scaling to unit area (the pipelines' frame)."""
-    return cached_eigenpairs(normalise(mesh), k, cache_dir)
+def fit_axiomatic(mesh1: Mesh, s1: Spectrum, mesh2: Mesh, s2: Spectrum,
+                  config: AxiomaticConfig) -> jnp.ndarray:
+    """C12 (k, k) minimising the axiomatic energy of `config` (closed form, one solve)."""
+    k, kd = config.k, config.k_descr
+    parts = []
+    for mesh, spec in ((mesh1, s1), (mesh2, s2)):
+        evecs, mass = jnp.asarray(spec.evecs), jnp.asarray(spec.mass)
+        d = descriptors.wks(jnp.asarray(spec.evals[:kd]), evecs[:, :kd],
+                            config.n_descr)[:, :: config.descr_step]
+        d = descriptors.normalise(d, mass)
+        coefs = fmap.project(jnp.asarray(spec.evecs_trans), d, k)
+        mult = descriptors.multiplication_operators(d, evecs[:, :k], mass)
+        orient = descriptors.orientation_operators(d, evecs[:, :k], mesh.vertices, mesh.faces)
+        parts.append((coefs, mult, orient))
+    (A, X_d, X_o), (B, Y_d, Y_o) = parts
+    ev1, ev2 = jnp.asarray(s1.evals[:k]), jnp.asarray(s2.evals[:k])
+    mask = (fmap.resolvent_mask(ev1, ev2) if config.mask == "resolvent"
+            else fmap.laplacian_mask(ev1, ev2))
+    w = jnp.array([config.w_descr, config.w_lap, config.w_dcomm, config.w_orient])
+    w = w / w.sum() / term_scales(A, B, mask, (X_d, Y_d), (X_o, Y_o))
+    root_d = jnp.sqrt(w[2]) * jnp.ones(len(X_d))
+    root = jnp.concatenate([root_d, jnp.sqrt(w[3]) * jnp.ones(len(X_o))])[:, None, None]
+    return fmap.solve_quadratic(jnp.sqrt(w[0]) * A, jnp.sqrt(w[0]) * B, mask, w[1],
+                                root * jnp.concatenate([X_d, X_o]),
+                                root * jnp.concatenate([Y_d, Y_o]), 1.0)
 
 
-def wks_coefficients(spec: Spectrum, config: AxiomaticConfig) -> jnp.ndarray:
-    """(k, d) WKS descriptors (area-normalised) projected on the first k eigenvectors."""
-    kd = config.k_descr
-    d = descriptors.wks(jnp.asarray(spec.evals[:kd]), jnp.asarray(spec.evecs[:, :kd]),
-                        config.n_descr)[:, :: config.descr_step]
-    d = descriptors.normalise(d, jnp.asarray(spec.mass))
-    return fmap.project(jnp.asarray(spec.evecs_trans), d, config.k)
+def term_scales(A, B, mask, descr_ops, orient_ops) -> jnp.ndarray:
+    """(4,) typical sizes of the descriptor, Laplacian, descriptor-commutativity and
+    orientation terms, by which they are divided so that only the weights' ratios matter.
+
+    The same normalisers as pyFM 1.3's `canonical_taus` (so its weights carry over): with
+    m = min(k1, k2) and p_eff = (tr G)² / ‖G‖² the effective number of descriptors
+    (G = Aᵀ A without the constant mode),
+    descr ‖A‖² m / k1 / p_eff; lap m Σ mask / (k1 k2);
+    ops m / (k1 k2) Σ_f (k2 ‖X_f‖² + k1 ‖Y_f‖² − 2 tr X_f tr Y_f) / p_eff (no trace term
+    for the skew orientation operators).
+    """
+    k1, k2 = A.shape[0], B.shape[0]
+    m = min(k1, k2)
+
+    def p_eff(F):
+        G = F[1:].T @ F[1:]
+        return jnp.trace(G) ** 2 / (G ** 2).sum()
+
+    pe = (p_eff(A) + p_eff(B)) / 2
+
+    def ops(X, Y, skew):
+        total = k2 * (X ** 2).sum() + k1 * (Y ** 2).sum()
+        if not skew:
+            total = total - 2 * (jnp.trace(X, axis1=1, axis2=2) * jnp.trace(Y, axis1=1, axis2=2)).sum()
+        return total * m / (k1 * k2) / pe
+
+    return jnp.stack([m * (A[1:] ** 2).sum() / k1 / pe, m * mask.sum() / (k1 * k2),
+                      ops(*descr_ops, False), ops(*orient_ops, True)])
 
 
 def match_axiomatic(mesh1: Mesh, mesh2: Mesh, config: AxiomaticConfig = AxiomaticConfig(),
@@ -75,16 +124,13 @@ def match_axiomatic(mesh1: Mesh, mesh2: Mesh, config: AxiomaticConfig = Axiomati
     """Match two meshes with no learning: p2p_21 maps mesh2's vertices to mesh1's."""
     t = {}
     t0 = time.perf_counter()
-    s1 = spectrum(mesh1, config.k_spectrum, cache_dir)
-    s2 = spectrum(mesh2, config.k_spectrum, cache_dir)
+    mesh1, mesh2 = normalise(mesh1), normalise(mesh2)
+    s1 = cached_eigenpairs(mesh1, config.k_spectrum, cache_dir)
+    s2 = cached_eigenpairs(mesh2, config.k_spectrum, cache_dir)
     t["spectrum"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    A, B = wks_coefficients(s1, config), wks_coefficients(s2, config)
-    ev1, ev2 = jnp.asarray(s1.evals[: config.k]), jnp.asarray(s2.evals[: config.k])
-    mask = (fmap.resolvent_mask(ev1, ev2) if config.mask == "resolvent"
-            else fmap.laplacian_mask(ev1, ev2))
-    C12 = fmap.solve_regularised(A, B, mask, config.alpha)
+    C12 = fit_axiomatic(mesh1, s1, mesh2, s2, config)
     evecs1, evecs2 = jnp.asarray(s1.evecs), jnp.asarray(s2.evecs)
     p2p_21 = fmap.to_p2p(C12, evecs1, evecs2).block_until_ready()
     t["fit"] = time.perf_counter() - t0

@@ -61,12 +61,13 @@ def sphere(n: int = 2000, seed: int = 0) -> Generated:
 # Bumps (centre direction, height, width) that break every symmetry of the ellipsoid:
 # a "head" knob, a "heel", a "knee" on one side, a ridge on the back.
 _BUMPS = (
-    ((0.0, 1.0, 0.0), 0.25, 0.35),
-    ((0.0, -0.8, 0.6), 0.35, 0.3),
-    ((0.7, -0.2, 0.7), 0.25, 0.3),
-    ((-0.6, 0.4, -0.7), 0.2, 0.4),
+    ((0.0, 1.0, 0.0), 0.6, 0.3),
+    ((0.0, -0.8, 0.6), 0.8, 0.25),
+    ((0.8, -0.1, 0.6), 0.6, 0.25),
+    ((-0.6, 0.5, -0.6), 0.4, 0.3),
+    ((-0.5, -0.6, -0.6), 0.3, 0.2),
 )
-_AXES = np.array([0.16, 0.5, 0.12])  # semi-axes: height 1 along +y
+_AXES = np.array([0.2, 0.5, 0.1])  # semi-axes: height 1 along +y
 _JOINT_Y = 0.0
 
 

@@ -1,0 +1,89 @@
+import numpy as np
+import pytest
+
+from fmapjax import mesh as M
+from fmapjax.data import synthetic
+from fmapjax.errors import MeshError
+
+TRI = "OFF\n4 2 0\n0 0 0\n1 0 0\n0 1 0\n1 1 0\n3 0 1 2\n3 1 3 2\n"
+
+
+def write(tmp_path, name, text):
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+@pytest.mark.parametrize("suffix", [".off", ".obj", ".ply"])
+def test_roundtrip_formats(tmp_path, suffix):
+    s = synthetic.sphere(300, seed=3).mesh
+    p = tmp_path / f"s{suffix}"
+    M.write_mesh(p, s)
+    back = M.read_mesh(p)
+    np.testing.assert_allclose(back.vertices, s.vertices, atol=1e-6)
+    np.testing.assert_array_equal(back.faces, s.faces)
+
+
+def test_missing_file(tmp_path):
+    with pytest.raises(MeshError, match="nope.off: no such file"):
+        M.read_mesh(tmp_path / "nope.off")
+
+
+def test_unreadable_file(tmp_path):
+    with pytest.raises(MeshError, match="garbage.off: unreadable"):
+        M.read_mesh(write(tmp_path, "garbage.off", "hello world\n"))
+
+
+def test_unsupported_suffix(tmp_path):
+    with pytest.raises(MeshError, match="unsupported format"):
+        M.read_mesh(write(tmp_path, "m.stl", "solid"))
+
+
+def test_point_cloud_rejected(tmp_path):
+    with pytest.raises(MeshError, match="pc.off: the file has no faces; point clouds"):
+        M.read_mesh(write(tmp_path, "pc.off", "OFF\n3 0 0\n0 0 0\n1 0 0\n0 1 0\n"))
+
+
+def test_nonfinite(tmp_path):
+    with pytest.raises(MeshError, match="nan.off: 1 vertices have non-finite"):
+        M.read_mesh(write(tmp_path, "nan.off", TRI.replace("1 1 0", "nan 1 0")))
+
+
+def test_index_out_of_range(tmp_path):
+    with pytest.raises(MeshError, match="oor.off: 1 faces index vertices outside 0..3"):
+        M.read_mesh(write(tmp_path, "oor.off", TRI.replace("3 1 3 2", "3 1 9 2")))
+
+
+def test_degenerate_face(tmp_path):
+    bad = TRI.replace("4 2 0", "5 3 0") .replace("1 1 0\n", "1 1 0\n2 0 0\n") + "3 0 1 4\n"
+    with pytest.raises(MeshError, match="deg.off: 1 degenerate .zero-area. faces, the first is face 2"):
+        M.read_mesh(write(tmp_path, "deg.off", bad))
+
+
+def test_unreferenced_vertices_dropped_with_index_map(tmp_path):
+    text = "OFF\n5 2 0\n9 9 9\n0 0 0\n1 0 0\n0 1 0\n1 1 0\n3 1 2 3\n3 2 4 3\n"
+    m = M.read_mesh(write(tmp_path, "unref.off", text))
+    assert m.n_vertices == 4
+    np.testing.assert_array_equal(m.kept, [1, 2, 3, 4])
+    np.testing.assert_array_equal(m.faces, [[0, 1, 2], [1, 3, 2]])
+
+
+def test_nonmanifold_edge_warns(tmp_path):
+    text = ("OFF\n5 3 0\n0 0 0\n1 0 0\n0 1 0\n0 -1 0\n0 0 1\n"
+            "3 0 1 2\n3 1 0 3\n3 0 1 4\n")
+    with pytest.warns(UserWarning, match="1 non-manifold edges"):
+        M.read_mesh(write(tmp_path, "nm.off", text))
+
+
+def test_normalisation_and_rotation():
+    s = synthetic.limb(800, angle=30.0, seed=4).mesh
+    n = M.normalise(s)
+    assert M.area(n) == pytest.approx(1.0, rel=1e-12)
+    np.testing.assert_allclose(M.centroid(n), 0.0, atol=1e-12)
+    R = M.rotation_matrix("y", 90.0)
+    np.testing.assert_allclose(R @ [1.0, 0, 0], [0, 0, -1.0], atol=1e-12)
+    r = M.rotate(n, R)
+    assert M.area(r) == pytest.approx(1.0, rel=1e-12)
+    Q = M.random_rotation(np.random.default_rng(1))
+    np.testing.assert_allclose(Q @ Q.T, np.eye(3), atol=1e-12)
+    assert np.linalg.det(Q) == pytest.approx(1.0)

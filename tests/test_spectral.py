@@ -1,0 +1,79 @@
+import numpy as np
+import pytest
+
+from fmapjax import geodesics, mesh as M, spectral
+from fmapjax.data import synthetic
+
+
+@pytest.fixture(scope="module")
+def sphere5k():
+    return synthetic.sphere(5000, seed=0)
+
+
+def test_sphere_area(sphere5k):
+    assert M.area(sphere5k.mesh) == pytest.approx(4 * np.pi, rel=5e-3)
+
+
+def test_sphere_spectrum(sphere5k):
+    spec = spectral.eigenpairs(sphere5k.mesh, 17)
+    expected = np.array([l * (l + 1) for l in range(1, 5) for _ in range(2 * l + 1)])[:16]
+    assert abs(spec.evals[0]) < 1e-6
+    np.testing.assert_allclose(spec.evals[1:17], expected, rtol=0.02)
+    gram = spec.evecs.T @ (spec.mass[:, None] * spec.evecs)
+    np.testing.assert_allclose(gram, np.eye(17), atol=1e-6)
+    np.testing.assert_allclose(spec.evecs_trans @ spec.evecs, np.eye(17), atol=1e-6)
+
+
+def test_laplacian_properties():
+    m = synthetic.limb(600, angle=20.0, seed=5).mesh
+    L, mass = spectral.laplacian(m)
+    assert abs(L - L.T).max() < 1e-12
+    np.testing.assert_allclose(np.asarray(L.sum(1)).ravel(), 0.0, atol=1e-9)
+    x = np.random.default_rng(0).normal(size=(m.n_vertices, 5))
+    assert (np.einsum("ni,ni->i", x, L @ x) >= -1e-9).all()
+    assert mass.sum() == pytest.approx(M.area(m), rel=1e-10)
+    assert (mass > 0).all()
+
+
+def test_cache_hit_miss_upgrade_corruption(tmp_path):
+    m = synthetic.sphere(800, seed=2).mesh
+    path_dir = tmp_path / "spectra"
+    s10 = spectral.cached_eigenpairs(m, 10, tmp_path)
+    files = list(path_dir.glob("*.npz"))
+    assert len(files) == 1 and s10.evecs.dtype == np.float32
+    mtime = files[0].stat().st_mtime_ns
+    s6 = spectral.cached_eigenpairs(m, 6, tmp_path)  # hit: truncated, file untouched
+    assert files[0].stat().st_mtime_ns == mtime
+    np.testing.assert_array_equal(s6.evals, s10.evals[:6])
+    s20 = spectral.cached_eigenpairs(m, 20, tmp_path)  # upgrade: recomputed
+    assert s20.k == 20 and np.load(files[0])["evals"].shape == (20,)
+    np.testing.assert_allclose(s20.evals[:10], s10.evals, rtol=1e-4, atol=1e-4)
+    files[0].write_bytes(files[0].read_bytes()[:200])  # truncate
+    again = spectral.cached_eigenpairs(m, 20, tmp_path)
+    np.testing.assert_allclose(again.evals, s20.evals, rtol=1e-5)
+    assert np.load(files[0])["evals"].shape == (20,)
+    other = spectral.cached_eigenpairs(synthetic.sphere(800, seed=3).mesh, 5, tmp_path)
+    assert len(list(path_dir.glob("*.npz"))) == 2 and other.k == 5
+
+
+def test_geodesics_on_sphere():
+    s = synthetic.sphere(3000, seed=1)
+    src = np.array([0, 7, 100])
+    exact = geodesics.distances(s.mesh, src, "exact")
+    dijk = geodesics.distances(s.mesh, src, "dijkstra")
+    great = np.arccos(np.clip(s.mesh.vertices[src] @ s.mesh.vertices.T, -1, 1))
+    far = great > 0.2
+    assert np.max(np.abs(exact - great)[far] / great[far]) < 0.01
+    assert (dijk >= exact - 1e-9).all()  # graph paths never undercut surface geodesics
+    rel = (dijk - great)[far] / great[far]
+    assert 0.0 < np.median(rel) < 0.12
+
+
+def test_distance_matrix_cached(tmp_path):
+    m = synthetic.sphere(400, seed=4).mesh
+    d = geodesics.distance_matrix(m, cache_dir=tmp_path)
+    assert d.shape == (400, 400)
+    np.testing.assert_allclose(d, d.T, atol=1e-5)
+    np.testing.assert_allclose(d[5], geodesics.distances(m, [5])[0], rtol=1e-6)
+    again = geodesics.distance_matrix(m, cache_dir=tmp_path)
+    assert isinstance(again, np.memmap)
