@@ -26,7 +26,7 @@ def _check_finite(name: str, x) -> None:
     """Raise on NaN/inf in a concrete array; tracers (inside jit/grad) pass unchecked."""
     if isinstance(x, jax.core.Tracer):
         return
-    if not bool(jnp.isfinite(x).all()):
+    if not np.isfinite(np.asarray(x)).all():
         raise InputError(f"{name} contains NaN or inf values")
 
 
@@ -199,11 +199,16 @@ def solve_implicit(A: jax.Array, B: jax.Array, reg, alpha: float, *reg_args,
         import jaxopt
 
     _check_pair(A, B)
+    C0_size = A.shape[0] * B.shape[0]
 
     def objective(C, A, B, alpha, *reg_args):
         return ((C @ A - B) ** 2).sum() + alpha * reg(C, *reg_args)
 
-    solver = jaxopt.LBFGS(fun=objective, maxiter=maxiter, tol=tol, implicit_diff=True)
+    # The backward pass solves a linear system with the (SPD) Hessian of the objective; CG
+    # at jaxopt's default tolerance leaves gradients ~1e-3 off, so it is tightened.
+    backward = functools.partial(jaxopt.linear_solve.solve_cg, tol=1e-12, maxiter=10 * C0_size)
+    solver = jaxopt.LBFGS(fun=objective, maxiter=maxiter, tol=tol, implicit_diff=True,
+                          implicit_diff_solve=backward)
     C0 = solve(A, B) if init is None else init
     return solver.run(C0, A, B, alpha, *reg_args).params
 

@@ -1,0 +1,184 @@
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from jax.test_util import check_grads
+from scipy.spatial import cKDTree
+
+from fmapjax import evaluate, fmap, geodesics, losses, mesh as M, zoomout
+from fmapjax.errors import InputError
+from fmapjax.spectral import eigenpairs
+
+
+@pytest.fixture(scope="module")
+def pair(limb_pair):
+    s1, s2, gt = limb_pair
+    m1, m2 = M.normalise(s1.mesh), M.normalise(s2.mesh)
+    sp1, sp2 = eigenpairs(m1, 60), eigenpairs(m2, 60)
+    d1 = geodesics.distances(m1, np.arange(m1.n_vertices)).astype(np.float32)
+    return dict(sp1=sp1, sp2=sp2, gt=gt, d1=d1, n2=m2.n_vertices)
+
+
+def err(pair, p2p):
+    return evaluate.geodesic_errors(p2p, pair["gt"], np.arange(pair["n2"]), pair["d1"], 1.0).mean()
+
+
+def basis(pair, k):
+    e1 = jnp.asarray(pair["sp1"].evecs[:, :k], jnp.float32)
+    e2 = jnp.asarray(pair["sp2"].evecs[:, :k], jnp.float32)
+    et2 = jnp.asarray(pair["sp2"].evecs_trans[:k], jnp.float32)
+    return e1, e2, et2
+
+
+def test_gt_roundtrip_near_floor(pair):
+    e1, e2, et2 = basis(pair, 30)
+    C = fmap.from_p2p(jnp.asarray(pair["gt"]), e1, et2)
+    e = err(pair, fmap.to_p2p(C, e1, e2))
+    assert e < 4.0  # the 30-dimensional floor on these shapes is ~2
+    assert err(pair, np.random.default_rng(0).integers(0, len(e1), pair["n2"])) > 20
+
+
+def test_lstsq_exact_on_exact_descriptors(rng):
+    A = jnp.asarray(rng.normal(size=(20, 64)))
+    C_true = jnp.asarray(rng.normal(size=(25, 20)))
+    np.testing.assert_allclose(fmap.solve(A, C_true @ A), C_true, atol=1e-3)
+    batched = jax.vmap(fmap.solve)(jnp.stack([A, 2 * A]), jnp.stack([C_true @ A, C_true @ (2 * A)]))
+    np.testing.assert_allclose(batched[1], C_true, atol=1e-3)
+
+
+def test_regularised_matches_dense_solve(rng):
+    with jax.enable_x64(True):
+        A = jnp.asarray(rng.normal(size=(6, 15)))
+        B = jnp.asarray(rng.normal(size=(5, 15)))
+        mask = fmap.resolvent_mask(jnp.linspace(0, 3, 6), jnp.linspace(0, 2.5, 5))
+        C = fmap.solve_regularised(A, B, mask, 0.7)
+        # Gradient of the objective vanishes at the minimiser.
+        g = jax.grad(lambda C: ((C @ A - B) ** 2).sum() + 0.7 * (mask * C ** 2).sum())(C)
+        assert float(jnp.abs(g).max()) < 1e-10
+        # solve_quadratic with the same terms gives the same minimiser.
+        np.testing.assert_allclose(fmap.solve_quadratic(A, B, mask, 0.7), C, atol=1e-10)
+
+
+def test_solve_quadratic_operator_terms(rng):
+    with jax.enable_x64(True):
+        A = jnp.asarray(rng.normal(size=(4, 9)))
+        B = jnp.asarray(rng.normal(size=(3, 9)))
+        X = jnp.asarray(rng.normal(size=(2, 4, 4)))
+        Y = jnp.asarray(rng.normal(size=(2, 3, 3)))
+        C = fmap.solve_quadratic(A, B, None, 0.0, X, Y, 0.3)
+        obj = lambda C: ((C @ A - B) ** 2).sum() + 0.3 * ((C @ X - Y @ C) ** 2).sum()  # noqa
+        assert float(jnp.abs(jax.grad(obj)(C)).max()) < 1e-10
+
+
+def test_p2p_matches_kdtree(rng):
+    with jax.enable_x64(True):
+        x = rng.normal(size=(3000, 30))
+        y = rng.normal(size=(2500, 30))
+        C = jnp.eye(30)
+        ours = np.asarray(fmap.nn_query(jnp.asarray(x), jnp.asarray(y), chunk=512))
+    np.testing.assert_array_equal(ours, cKDTree(x).query(y)[1])
+    # float32, the default: same neighbour except near-ties
+    ours32 = np.asarray(fmap.to_p2p(jnp.eye(30), jnp.asarray(x, jnp.float32), jnp.asarray(y, jnp.float32)))
+    assert (ours32 == cKDTree(x).query(y)[1]).mean() > 0.999
+
+
+def test_zoomout_reduces_error(pair):
+    e1, e2, et2 = basis(pair, 60)
+    C_gt = fmap.from_p2p(jnp.asarray(pair["gt"]), e1[:, :20], et2[:20])
+    noise = np.random.default_rng(1).normal(scale=0.25, size=(20, 20))
+    C0 = C_gt + jnp.asarray(noise, jnp.float32)
+    before = err(pair, fmap.to_p2p(C0, e1, e2))
+    C, p2p = zoomout.zoomout(C0, e1, e2, et2, 60, 4)
+    assert C.shape == (60, 60)
+    assert err(pair, p2p) < 0.75 * before
+
+
+def test_losses_zero_on_isometry_positive_on_random(pair, rng):
+    e1, e2, et2 = basis(pair, 30)
+    e1f, e2f, et1 = basis({"sp1": pair["sp2"], "sp2": pair["sp1"]}, 30)  # reverse direction
+    ev1 = jnp.asarray(pair["sp1"].evals[:30]) / pair["sp1"].evals[29]
+    ev2 = jnp.asarray(pair["sp2"].evals[:30]) / pair["sp1"].evals[29]
+    # exact isometry: a shape to itself
+    C_id = fmap.from_p2p(jnp.arange(len(e1)), e1, jnp.asarray(pair["sp1"].evecs_trans[:30]))
+    _, t = losses.fmap_loss(C_id, C_id, ev1, ev1)
+    assert float(t["bijectivity"]) < 1e-6 and float(t["orthogonality"]) < 1e-6
+    assert float(t["laplacian"]) < 1e-6
+    R = jnp.asarray(rng.normal(size=(30, 30)) / 5)
+    _, tr = losses.fmap_loss(R, R.T, ev1, ev2)
+    assert all(float(v) > 1.0 for v in tr.values())
+    # the near-isometric GT map scores far below a random map
+    C12 = fmap.from_p2p(jnp.asarray(pair["gt"]), e1, et2)
+    L, _ = losses.fmap_loss(C12, C12.T, ev1, ev2)
+    Lr, _ = losses.fmap_loss(R, R.T, ev1, ev2)
+    assert float(L) < 0.2 * float(Lr)
+
+
+def test_grads_of_solvers_and_losses(rng):
+    with jax.enable_x64(True):
+        A = jnp.asarray(rng.normal(size=(5, 12)))
+        B = jnp.asarray(rng.normal(size=(5, 12)))
+        ev = jnp.linspace(0, 1, 5)
+        mask = fmap.laplacian_mask(ev, ev)
+        check_grads(lambda A, B: fmap.solve(A, B), (A, B), order=1, modes=["rev"])
+        check_grads(lambda A, B: fmap.solve_regularised(A, B, mask, 0.5), (A, B), order=1,
+                    modes=["rev"])
+
+        def loss(A, B):
+            C12, C21 = fmap.solve(A, B), fmap.solve(B, A)
+            return losses.fmap_loss(C12, C21, ev, ev)[0]
+
+        check_grads(loss, (A, B), order=1, modes=["rev"])
+        C = jnp.asarray(rng.normal(size=(5, 5)))
+        check_grads(lambda C: losses.supervised(C, jnp.eye(5)), (C,), order=1)
+        evecs = jnp.asarray(rng.normal(size=(8, 5)))
+        D = jnp.abs(jnp.asarray(rng.normal(size=(8, 8))))
+        check_grads(lambda C: losses.unsup_fmnet(C, evecs, evecs, D + D.T, D + D.T), (C,),
+                    order=1, modes=["rev"])
+        Bf = jnp.asarray(rng.normal(size=(7, 12)))
+        check_grads(lambda A: losses.partial_loss(A[:3], Bf, jnp.linspace(0, 2, 7)), (A,),
+                    order=1, modes=["rev"])
+
+
+def test_implicit_solver_matches_closed_form(rng):
+    with jax.enable_x64(True):
+        A = jnp.asarray(rng.normal(size=(6, 20)))
+        B = jnp.asarray(rng.normal(size=(6, 20)))
+        ev1, ev2 = jnp.linspace(0, 1.5, 6), jnp.linspace(0, 1.4, 6)
+        mask = fmap.laplacian_mask(ev1, ev2)
+
+        @jax.jit
+        def implicit(A, B):
+            return fmap.solve_implicit(A, B, fmap.commutativity_energy, 0.5, ev1, ev2,
+                                       tol=1e-12, maxiter=2000)
+
+        closed = lambda A, B: fmap.solve_regularised(A, B, mask, 0.5)  # noqa: E731
+        np.testing.assert_allclose(implicit(A, B), closed(A, B), rtol=1e-4, atol=1e-8)
+        W = jnp.asarray(rng.normal(size=(6, 6)))
+        gi = jax.grad(lambda A, B: (W * implicit(A, B)).sum(), argnums=(0, 1))(A, B)
+        gc = jax.grad(lambda A, B: (W * closed(A, B)).sum(), argnums=(0, 1))(A, B)
+        for a, b in zip(gi, gc):
+            np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-8)
+        # finite differences on the orthogonality-regularised solve
+        f = jax.jit(lambda A: (W * fmap.solve_implicit(A, B, fmap.orthogonality_energy, 0.3,
+                                                         tol=1e-12, maxiter=2000)).sum())
+        g = jax.grad(f)(A)
+        dA = jnp.asarray(rng.normal(size=A.shape))
+        eps = 1e-5
+        fd = (f(A + eps * dA) - f(A - eps * dA)) / (2 * eps)
+        assert float(fd) == pytest.approx(float((g * dA).sum()), rel=1e-4)
+
+
+def test_input_errors(rng):
+    A = jnp.ones((30, 10))
+    with pytest.raises(InputError, match="must share d"):
+        fmap.solve(A, jnp.ones((30, 11)))
+    with pytest.raises(InputError, match="NaN"):
+        fmap.solve(A.at[0, 0].set(jnp.nan), jnp.ones((30, 10)))
+    with pytest.raises(InputError, match="larger than the basis"):
+        fmap.project(jnp.ones((20, 100)), jnp.ones((100, 4)), k=30)
+    with pytest.raises(InputError, match="NaN"):
+        fmap.project(jnp.ones((20, 100)), jnp.full((100, 4), jnp.nan))
+    with pytest.raises(InputError, match="needs at least"):
+        fmap.to_p2p(jnp.eye(30), jnp.ones((50, 20)), jnp.ones((40, 30)))
+    with pytest.raises(InputError, match="larger than the bases"):
+        zoomout.zoomout(jnp.eye(10), jnp.ones((50, 20)), jnp.ones((40, 20)), jnp.ones((20, 40)), 30)
