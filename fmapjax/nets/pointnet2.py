@@ -1,0 +1,174 @@
+"""PointNet++ (Qi et al. 2017) feature extractor on raw xyz, in Flax Linen, batch-first.
+
+Defaults are the authors' network (Sharma & Ovsjanikov 2020): four set-abstraction (SA)
+layers, four feature-propagation (FP) layers, two residual 128→128 blocks, 128 features
+per point. Radii are absolute: the defaults expect shapes of height ≈ 1 (FAUST_r as
+stored; the loaders scale other data to it).
+
+Sampling and grouping are pure JAX with static shapes (`lax` loops, `top_k`), written for
+one cloud and `vmap`ped over the batch; the MLPs see (batch, ..., channels) arrays.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Sequence
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+
+# --------------------------------------------------------------------------------------
+# Sampling and grouping (one cloud; vmap for a batch)
+
+
+def farthest_point_sampling(xyz: jax.Array, npoint: int, start: int | jax.Array = 0):
+    """(npoint,) indices into xyz (n, 3): greedy farthest points from index `start`."""
+    n = xyz.shape[0]
+
+    def body(i, carry):
+        idx, dist = carry
+        last = xyz[idx[i - 1]]
+        dist = jnp.minimum(dist, ((xyz - last) ** 2).sum(1))
+        return idx.at[i].set(jnp.argmax(dist).astype(idx.dtype)), dist
+
+    idx = jnp.zeros(npoint, jnp.int32).at[0].set(start)
+    idx, _ = jax.lax.fori_loop(1, npoint, body, (idx, jnp.full(n, jnp.inf, xyz.dtype)))
+    return idx
+
+
+def square_distances(a: jax.Array, b: jax.Array) -> jax.Array:
+    """(m, n) |a_i − b_j|² as |a|² + |b|² − 2 a·b (the reference code's form)."""
+    return (a * a).sum(1)[:, None] + (b * b).sum(1)[None, :] - 2.0 * a @ b.T
+
+
+def ball_query(xyz: jax.Array, centres: jax.Array, radius: float, nsample: int,
+               centre_idx: jax.Array | None = None):
+    """(s, nsample) indices: for each centre (s, 3) the first `nsample` points of xyz (n, 3)
+    in index order within `radius`, padded with the first hit.
+
+    centre_idx (s,): where each centre lies in xyz (FPS output). It is always a hit, as in
+    exact arithmetic; float32 |a|² + |b|² − 2a·b can put it a hair outside a tiny radius.
+    """
+    n = xyz.shape[0]
+    inside = square_distances(centres, xyz) <= radius ** 2
+    if centre_idx is not None:
+        inside = inside.at[jnp.arange(centres.shape[0]), centre_idx].set(True)
+    key = jnp.where(inside, jnp.arange(n)[None, :], n)
+    first = -jax.lax.top_k(-key, min(nsample, n))[0]  # smallest keys, ascending
+    if nsample > n:
+        first = jnp.concatenate([first, jnp.full((first.shape[0], nsample - n), n)], 1)
+    return jnp.where(first == n, first[:, :1], first)
+
+
+def three_nn_weights(dense: jax.Array, sparse: jax.Array):
+    """Indices (m, 3) of the 3 nearest sparse (s, 3) points to each dense (m, 3) point and
+    weights ∝ 1 / squared distance (clamped at 1e-10), summing to 1."""
+    d = square_distances(dense, sparse)
+    neg, idx = jax.lax.top_k(-d, 3)
+    w = 1.0 / jnp.maximum(-neg, 1e-10)
+    return idx, w / w.sum(1, keepdims=True)
+
+
+# --------------------------------------------------------------------------------------
+# Layers
+
+
+class Norm(nn.Module):
+    """Per-channel normalisation, one of:
+
+    - "affine" (default): a learned scale and shift. The authors' code ran batch norm in
+      inference mode throughout training (frozen unit statistics), so each norm was in
+      effect exactly this affine map; it is also what makes the PyTorch peer comparable.
+    - "batch": batch norm with statistics over batch and points (running averages kept in
+      the "batch_stats" collection).
+    - "none": identity.
+    """
+
+    kind: str = "affine"
+
+    @nn.compact
+    def __call__(self, x, train: bool = False):
+        if self.kind == "affine":
+            c = x.shape[-1]
+            return x * self.param("scale", nn.initializers.ones, (c,)) + \
+                self.param("bias", nn.initializers.zeros, (c,))
+        if self.kind == "batch":
+            return nn.BatchNorm(use_running_average=not train, momentum=0.9)(x)
+        if self.kind == "none":
+            return x
+        raise ValueError(f"norm={self.kind!r}: use 'affine', 'batch' or 'none'")
+
+
+class SharedMLP(nn.Module):
+    """Dense (no bias, He-normal) → Norm → ReLU per layer, on the last axis."""
+
+    widths: Sequence[int]
+    norm: str = "affine"
+
+    @nn.compact
+    def __call__(self, x, train: bool = False):
+        for w in self.widths:
+            x = nn.Dense(w, use_bias=False, kernel_init=nn.initializers.he_normal())(x)
+            x = nn.relu(Norm(self.norm)(x, train))
+        return x
+
+
+@dataclasses.dataclass(frozen=True)
+class PointNet2Config:
+    """The extractor's hyper-parameters (defaults: the authors' network)."""
+
+    npoint: tuple = (1024, 256, 64, 16)
+    radius: tuple = (0.1, 0.2, 0.4, 0.8)
+    nsample: tuple = (32, 32, 32, 32)
+    sa_mlp: tuple = ((32, 32, 64), (64, 64, 128), (128, 128, 256), (256, 256, 512))
+    fp_mlp: tuple = ((256, 256), (256, 256), (256, 128), (128, 128, 128))
+    out_dim: int = 128
+    norm: str = "affine"
+    random_start: bool = False
+
+
+class PointNet2(nn.Module):
+    """xyz (B, n, 3) → per-point features (B, n, out_dim). Needs n ≥ npoint[0]."""
+
+    config: PointNet2Config = PointNet2Config()
+
+    @nn.compact
+    def __call__(self, xyz: jax.Array, train: bool = False, rng: jax.Array | None = None):
+        cfg = self.config
+        levels = [(xyz, None)]
+        for li in range(len(cfg.npoint)):
+            pts, feats = levels[-1]
+            start = jnp.zeros(pts.shape[0], jnp.int32)
+            if cfg.random_start and rng is not None:
+                start = jax.random.randint(jax.random.fold_in(rng, li), (pts.shape[0],), 0,
+                                           pts.shape[1])
+            fps = jax.vmap(farthest_point_sampling, in_axes=(0, None, 0))(
+                pts, cfg.npoint[li], start)
+            centres = jnp.take_along_axis(pts, fps[..., None], axis=1)  # (B, s, 3)
+            group = jax.vmap(ball_query, in_axes=(0, 0, None, None, 0))(
+                pts, centres, cfg.radius[li], cfg.nsample[li], fps)  # (B, s, ns)
+            gather = jax.vmap(lambda a, i: a[i])
+            grouped = gather(pts, group) - centres[:, :, None, :]  # relative xyz
+            if feats is not None:
+                grouped = jnp.concatenate([grouped, gather(feats, group)], -1)
+            new = SharedMLP(cfg.sa_mlp[li], cfg.norm)(grouped, train).max(axis=2)
+            levels.append((centres, new))
+
+        feats = levels[-1][1]
+        for li, widths in enumerate(cfg.fp_mlp):
+            dense_xyz, skip = levels[-2 - li]
+            sparse_xyz = levels[-1 - li][0]
+            idx, w = jax.vmap(three_nn_weights)(dense_xyz, sparse_xyz)
+            interp = (jax.vmap(lambda a, i: a[i])(feats, idx) * w[..., None]).sum(2)
+            if skip is not None:
+                interp = jnp.concatenate([interp, skip], -1)
+            feats = SharedMLP(widths, cfg.norm)(interp, train)
+
+        for _ in range(2):  # residual head
+            h = nn.Dense(cfg.out_dim)(feats)
+            h = nn.relu(Norm(cfg.norm)(h, train))
+            h = Norm(cfg.norm)(nn.Dense(cfg.out_dim)(h), train)
+            feats = nn.relu(h + feats)
+        return feats

@@ -1,0 +1,138 @@
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from fmapjax import fmap, evaluate, geodesics, losses, mesh as M, train
+from fmapjax.nets import pointnet2 as P
+from fmapjax.spectral import eigenpairs
+
+SMALL = P.PointNet2Config(npoint=(128, 64, 16, 8), nsample=(16, 16, 16, 8),
+                          sa_mlp=((16, 16, 32), (32, 32, 64), (64, 64, 128), (128, 128, 128)),
+                          fp_mlp=((128, 128), (128, 128), (128, 64), (64, 64, 64)), out_dim=64)
+
+
+def fps_reference(xyz, npoint, start=0):
+    idx = [start]
+    dist = np.full(len(xyz), np.inf)
+    for _ in range(npoint - 1):
+        dist = np.minimum(dist, ((xyz - xyz[idx[-1]]) ** 2).sum(1))
+        idx.append(int(np.argmax(dist)))
+    return np.array(idx)
+
+
+def ball_reference(xyz, centres, radius, nsample):
+    out = []
+    for c in centres:
+        hits = [j for j in range(len(xyz)) if ((xyz[j] - c) ** 2).sum() <= radius ** 2]
+        hits = hits[:nsample]
+        out.append(hits + [hits[0]] * (nsample - len(hits)))
+    return np.array(out)
+
+
+@pytest.mark.parametrize("dupes", [False, True])
+def test_fps_and_ball_query_match_numpy(rng, dupes):
+    xyz = rng.random((300, 3)).astype(np.float32)
+    if dupes:
+        xyz[100:150] = xyz[:50]  # duplicate points
+    idx = np.asarray(P.farthest_point_sampling(jnp.asarray(xyz), 40, 3))
+    np.testing.assert_array_equal(idx, fps_reference(xyz.astype(np.float64), 40, 3))
+    centres = xyz[idx]
+    for radius in (0.2, 1e-4):  # 1e-4 captures only the centre itself (and its duplicates)
+        ours = np.asarray(P.ball_query(jnp.asarray(xyz), jnp.asarray(centres), radius, 16,
+                                       jnp.asarray(idx)))
+        np.testing.assert_array_equal(ours, ball_reference(xyz, centres, radius, 16))
+    # batched under vmap
+    both = np.stack([xyz, xyz[::-1].copy()])
+    bidx = np.asarray(jax.vmap(P.farthest_point_sampling, in_axes=(0, None, None))(jnp.asarray(both), 20, 0))
+    np.testing.assert_array_equal(bidx[1], fps_reference(both[1].astype(np.float64), 20))
+
+
+@pytest.fixture(scope="module")
+def small_net():
+    model = P.PointNet2(SMALL)
+    xyz = jnp.asarray(np.random.default_rng(0).normal(size=(2, 256, 3)) * 0.3, jnp.float32)
+    return model, model.init(jax.random.PRNGKey(0), xyz), xyz
+
+
+def test_translation_invariant_and_shapes(small_net):
+    model, params, xyz = small_net
+    f = model.apply(params, xyz)
+    assert f.shape == (2, 256, 64)
+    g = model.apply(params, xyz + jnp.asarray([0.7, -1.3, 2.0]))
+    np.testing.assert_allclose(f, g, atol=2e-4 * float(jnp.abs(f).max()))
+
+
+def test_every_parameter_gets_a_finite_gradient(small_net):
+    model, params, xyz = small_net
+    grads = jax.grad(lambda p: (model.apply(p, xyz) ** 2).mean())(params)
+    leaves = jax.tree_util.tree_leaves(grads)
+    assert all(bool(jnp.isfinite(g).all()) for g in leaves)
+    assert all(float(jnp.abs(g).max()) > 0 for g in leaves)
+
+
+def test_default_config_is_the_papers():
+    c = P.PointNet2Config()
+    assert c.npoint == (1024, 256, 64, 16) and c.radius == (0.1, 0.2, 0.4, 0.8)
+    assert c.sa_mlp[-1] == (256, 256, 512) and c.fp_mlp[-1] == (128, 128, 128)
+    assert c.out_dim == 128 and c.norm == "affine"
+
+
+def make_batch(s1, s2, n_points, k, rng):
+    m1, m2 = M.normalise(s1.mesh), M.normalise(s2.mesh)
+    out = {}
+    for tag, m, sp in (("1", s1.mesh, eigenpairs(m1, k)), ("2", s2.mesh, eigenpairs(m2, k))):
+        idx = rng.choice(m.n_vertices, n_points, replace=False)
+        out["xyz" + tag] = jnp.asarray(m.vertices[idx][None], jnp.float32)
+        et = sp.evecs_trans[:, idx] * (m.n_vertices / n_points)
+        out["evecs_trans" + tag] = jnp.asarray(et[None], jnp.float32)
+        out["evals" + tag] = jnp.asarray(sp.evals[None] / sp.evals[-1], jnp.float32)
+    return out
+
+
+def learned_error(cfg, params, s1, s2, gt, k):
+    m1, m2 = M.normalise(s1.mesh), M.normalise(s2.mesh)
+    sp1, sp2 = eigenpairs(m1, k), eigenpairs(m2, k)
+    f1 = train.features(cfg, params, jnp.asarray(s1.mesh.vertices, jnp.float32))
+    f2 = train.features(cfg, params, jnp.asarray(s2.mesh.vertices, jnp.float32))
+    A = fmap.project(jnp.asarray(sp1.evecs_trans, jnp.float32), f1)
+    B = fmap.project(jnp.asarray(sp2.evecs_trans, jnp.float32), f2)
+    p2p = fmap.to_p2p(fmap.solve(A, B), jnp.asarray(sp1.evecs, jnp.float32), jnp.asarray(sp2.evecs, jnp.float32))
+    d1 = geodesics.distances(m1, np.unique(gt)).astype(np.float32)
+    full = np.zeros((m1.n_vertices,) * 2, np.float32)
+    full[np.unique(gt)] = d1
+    return evaluate.geodesic_errors(p2p, gt, np.arange(m2.n_vertices), full, 1.0).mean()
+
+
+def _train(limb_pair, steps, lr, laplacian):
+    s1, s2, gt = limb_pair
+    k, n_points = 20, 512
+    cfg = train.TrainConfig(lr=lr, net=SMALL, weights=losses.LossWeights(laplacian=laplacian))
+    state, tx = train.init_state(cfg, jax.random.PRNGKey(0), n_points)
+    step = train.make_train_step(cfg, tx)
+    batch = make_batch(s1, s2, n_points, k, np.random.default_rng(0))
+    start = state
+    history = []
+    for _ in range(steps):
+        state, metrics = step(state, batch)
+        history.append(float(metrics["loss"]))
+    return start, state, history
+
+
+def test_repeated_steps_lower_the_loss(limb_pair):
+    # Eigenvalues divided by their max, so E3 gets weight 1 (0.001 suits raw eigenvalues).
+    _, _, history = _train(limb_pair, 60, 1e-4, 1.0)
+    _, _, again = _train(limb_pair, 60, 1e-4, 1.0)
+    assert history == again  # deterministic with a fixed seed
+    assert history[5] < history[0] and history[-1] < 0.1 * history[0]
+
+
+@pytest.mark.xfail(reason="open (issue 4): 200 unsupervised steps lower the loss ~450x but "
+                          "leave the learned map's error where the untrained one was (~36)",
+                   strict=False)
+def test_overfitting_a_pair_improves_the_map(limb_pair):
+    s1, s2, gt = limb_pair
+    start, state, _ = _train(limb_pair, 200, 1e-4, 1.0)
+    untrained = learned_error(SMALL, start.params, s1, s2, gt, 20)
+    trained = learned_error(SMALL, state.params, s1, s2, gt, 20)
+    assert trained < 0.6 * untrained, (untrained, trained)
