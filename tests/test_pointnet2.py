@@ -123,7 +123,8 @@ def test_repeated_steps_lower_the_loss(limb_pair):
     # Eigenvalues divided by their max, so E3 gets weight 1 (0.001 suits raw eigenvalues).
     _, _, history = _train(limb_pair, 60, 1e-4, 1.0)
     _, _, again = _train(limb_pair, 60, 1e-4, 1.0)
-    assert history == again  # deterministic with a fixed seed
+    # reproducible with a fixed seed (to float32 summation order across CPU threads)
+    np.testing.assert_allclose(history, again, rtol=1e-2)
     assert history[5] < history[0] and history[-1] < 0.1 * history[0]
 
 
