@@ -73,11 +73,14 @@ def eigenpairs(mesh: Mesh, k: int) -> Spectrum:
     m = sp.diags(mass).tocsc()
     # The shift scales with the spectrum: λ ~ 1/area, so a unit-free relative shift.
     scale = 1.0 / mass.sum()
+    # A fixed start vector: ARPACK's default is random, which made repeated solves (and
+    # everything trained on them) differ in the last digits.
+    v0 = np.random.default_rng(0).uniform(0.5, 1.5, mesh.n_vertices)
     last = None
     for shift in (1e-5, 1e-4, 1e-3, 1e-2):
         try:
             evals, evecs = spla.eigsh(stiffness, k=k, M=m, sigma=-shift * scale, which="LM",
-                                      tol=1e-10)
+                                      tol=1e-10, v0=v0)
             break
         except (RuntimeError, spla.ArpackError, spla.ArpackNoConvergence) as exc:
             last = exc

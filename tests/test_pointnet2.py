@@ -104,13 +104,16 @@ def learned_error(cfg, params, s1, s2, gt, k):
     return evaluate.geodesic_errors(p2p, gt, np.arange(m2.n_vertices), full, 1.0).mean()
 
 
-def _train(limb_pair, steps, lr, laplacian):
-    s1, s2, gt = limb_pair
-    k, n_points = 20, 512
+@pytest.fixture(scope="module")
+def limb_batch(limb_pair):
+    s1, s2, _ = limb_pair
+    return make_batch(s1, s2, 512, 20, np.random.default_rng(0))
+
+
+def _train(batch, steps, lr, laplacian):
     cfg = train.TrainConfig(lr=lr, net=SMALL, weights=losses.LossWeights(laplacian=laplacian))
-    state, tx = train.init_state(cfg, jax.random.PRNGKey(0), n_points)
+    state, tx = train.init_state(cfg, jax.random.PRNGKey(0), 512)
     step = train.make_train_step(cfg, tx)
-    batch = make_batch(s1, s2, n_points, k, np.random.default_rng(0))
     start = state
     history = []
     for _ in range(steps):
@@ -119,21 +122,20 @@ def _train(limb_pair, steps, lr, laplacian):
     return start, state, history
 
 
-def test_repeated_steps_lower_the_loss(limb_pair):
+def test_repeated_steps_lower_the_loss(limb_batch):
     # Eigenvalues divided by their max, so E3 gets weight 1 (0.001 suits raw eigenvalues).
-    _, _, history = _train(limb_pair, 60, 1e-4, 1.0)
-    _, _, again = _train(limb_pair, 60, 1e-4, 1.0)
-    # reproducible with a fixed seed (to float32 summation order across CPU threads)
-    np.testing.assert_allclose(history, again, rtol=1e-2)
+    _, _, history = _train(limb_batch, 60, 1e-4, 1.0)
+    _, _, again = _train(limb_batch, 60, 1e-4, 1.0)
+    assert history == again  # deterministic with a fixed seed and batch
     assert history[5] < history[0] and history[-1] < 0.1 * history[0]
 
 
 @pytest.mark.xfail(reason="open (issue 4): 200 unsupervised steps lower the loss ~450x but "
                           "leave the learned map's error where the untrained one was (~36)",
                    strict=False)
-def test_overfitting_a_pair_improves_the_map(limb_pair):
+def test_overfitting_a_pair_improves_the_map(limb_pair, limb_batch):
     s1, s2, gt = limb_pair
-    start, state, _ = _train(limb_pair, 200, 1e-4, 1.0)
+    start, state, _ = _train(limb_batch, 200, 1e-4, 1.0)
     untrained = learned_error(SMALL, start.params, s1, s2, gt, 20)
     trained = learned_error(SMALL, state.params, s1, s2, gt, 20)
     assert trained < 0.6 * untrained, (untrained, trained)
