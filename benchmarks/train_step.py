@@ -36,6 +36,7 @@ common.pin_threads(args.threads)
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
+import optax  # noqa: E402
 
 from fmapjax import train  # noqa: E402
 
@@ -65,9 +66,12 @@ batch = {
 }
 batch = {name: jnp.asarray(v, jnp.float32) for name, v in batch.items()}
 
-cfg = train.TrainConfig()
-state, tx = train.init_state(cfg, jax.random.PRNGKey(0), N)
-step = train.make_train_step(cfg, tx)
+from fmapjax.losses import LossWeights  # noqa: E402
+from fmapjax.nets.pointnet2 import PointNet2Config  # noqa: E402
+
+tx = optax.adam(1e-4)
+state = train.init_state(PointNet2Config(), tx, jax.random.PRNGKey(0), N)
+step = train.make_train_step(PointNet2Config(), LossWeights(), tx)
 t = time.perf_counter()
 compiled = step.lower(state, batch).compile()
 compile_s = time.perf_counter() - t

@@ -99,6 +99,132 @@ def _match(args) -> int:
     return 0
 
 
+def _config(args):
+    from fmapjax import config as C
+
+    return C.load(getattr(args, "config", None), args.set or [])
+
+
+def _progress(desc):
+    from tqdm import tqdm
+
+    return lambda it: tqdm(it, desc=desc, unit="shape")
+
+
+def _preprocess(args) -> int:
+    import dataclasses
+
+    from fmapjax import geodesics
+    from fmapjax.data import prepare
+
+    cfg = _config(args)
+    data = dataclasses.replace(cfg.data, dataset=args.dataset,
+                               k=max(cfg.data.k, cfg.eval.zoomout_k))
+    t0 = time.perf_counter()
+    shapes = prepare.prepare(data, "all", args.data_root, args.cache_dir,
+                             _progress("eigenpairs"))
+    test = set(_names(data.dataset, "test", args.data_root))
+    for s in _progress("geodesics")([s for s in shapes if s.name in test]):
+        geodesics.distance_matrix(s.mesh, cache_dir=args.cache_dir)
+    print(f"{data.dataset}: {len(shapes)} shapes (k={data.k}) and {len(test)} geodesic "
+          f"matrices ready in {time.perf_counter() - t0:.1f} s")
+    return 0
+
+
+def _names(dataset, split, root):
+    from fmapjax.data import datasets
+
+    return datasets.shape_names(dataset, split, root)
+
+
+def _train(args) -> int:
+    from fmapjax import train
+    from fmapjax.data import prepare
+
+    cfg = _config(args)
+    shapes = prepare.prepare(cfg.data, None, args.data_root, args.cache_dir,
+                             _progress("preparing"))
+    run_dir = Path(args.run_dir or Path("runs") / cfg.name)
+    print(f"training {cfg.name} on {len(shapes)} {cfg.data.dataset} shapes "
+          f"({cfg.data.split}) into {run_dir}")
+    state = train.fit(cfg, shapes, run_dir, progress=True)
+    print(f"done: step {int(state.step)}; checkpoints in {run_dir / 'checkpoints'}")
+    return 0
+
+
+def _eval(args) -> int:
+    import dataclasses
+    import json
+
+    import numpy as np
+
+    from fmapjax import evaluate, geodesics, pipeline, train
+    from fmapjax.data import datasets, prepare
+
+    params, cfg = train.load_params(args.checkpoint)
+    dataset = args.dataset or cfg.data.dataset
+    data = dataclasses.replace(cfg.data, dataset=dataset,
+                               k=max(cfg.data.k, cfg.eval.zoomout_k))
+    shapes = prepare.prepare(data, args.split, args.data_root, args.cache_dir,
+                             _progress("preparing"))
+    vts = {s.name: datasets.load_vts(dataset, s.name, s.mesh.n_vertices, args.data_root)
+           for s in shapes}
+    feats = {s.name: pipeline.learned_features(cfg.net, params, s.xyz)
+             for s in _progress("features")(shapes)}
+    out = Path(args.out or Path(args.checkpoint) / f"eval_{dataset}")
+    out.mkdir(parents=True, exist_ok=True)
+    rows, all_before, all_after = [], [], []
+    pairs = [(a, b) for i, a in enumerate(shapes) for b in shapes[i + 1:]]
+    from tqdm import tqdm
+
+    for s1, s2 in tqdm(pairs, desc="pairs", unit="pair"):
+        _, p2p, p2p_zo = pipeline.match_features(
+            feats[s1.name], s1.evecs_trans, s1.evecs, feats[s2.name], s2.evecs_trans,
+            s2.evecs, cfg.data.k, cfg.eval.zoomout_k, cfg.eval.zoomout_step)
+        dist1 = geodesics.distance_matrix(s1.mesh, cache_dir=args.cache_dir)
+        e0 = evaluate.geodesic_errors(p2p, vts[s1.name], vts[s2.name], dist1, 1.0)
+        e1 = evaluate.geodesic_errors(p2p_zo, vts[s1.name], vts[s2.name], dist1, 1.0)
+        all_before.append(e0)
+        all_after.append(e1)
+        rows.append({"shape1": s1.name, "shape2": s2.name, "error": float(e0.mean()),
+                     "error_zoomout": float(e1.mean())})
+    before = float(np.mean([r["error"] for r in rows]))
+    after = float(np.mean([r["error_zoomout"] for r in rows]))
+    label = f"{cfg.data.dataset}→{dataset}"
+    (out / "errors.json").write_text(json.dumps({"checkpoint": str(args.checkpoint),
+                                                 "dataset": dataset, "split": args.split,
+                                                 "mean": before, "mean_zoomout": after,
+                                                 "pairs": rows}, indent=1))
+    (out / "table.md").write_text(
+        f"| method | {label} |\n|---|---|\n| fmapjax | {before:.2f} |\n"
+        f"| fmapjax + ZoomOut | {after:.2f} |\n")
+    evaluate.plot_curves({"learned": evaluate.cumulative_curve(np.concatenate(all_before)),
+                          "learned + ZoomOut": evaluate.cumulative_curve(np.concatenate(all_after))},
+                         out / "curves.png", title=f"{label}, {len(rows)} pairs")
+    print(f"{label}: {len(rows)} pairs, mean geodesic error x100 {before:.2f}, "
+          f"{after:.2f} after ZoomOut; wrote {out}/errors.json, table.md, curves.png")
+    return 0
+
+
+def _align(args) -> int:
+    from fmapjax import align
+    from fmapjax.mesh import read_mesh
+
+    reference = read_mesh(args.reference)
+    ref_alignment = align.IDENTITY
+    results = {}
+    for path in args.meshes:
+        a = align.reference_rotation(read_mesh(path), reference, ref_alignment,
+                                     Path(args.reference).name, args.cache_dir)
+        results[Path(path).stem] = a
+        print(f"{path}: confidence {a.confidence:.2f}, rotation {a.rotation.round(3).tolist()}")
+    align.save_alignments(args.out, results, meta={
+        "method": f"axiomatic map to {args.reference} (taken as the common frame), "
+                  "robust Kabsch", "ground_truth_used": False})
+    print(f"wrote {args.out}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="fmapjax", description="Deep functional maps in JAX: "
                                 "non-rigid 3D shape correspondence.")
@@ -120,6 +246,40 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--method", default="axiomatic", choices=["axiomatic"])
     m.add_argument("--no-zoomout", action="store_true", help="skip ZoomOut refinement")
     m.set_defaults(run=_match)
+
+    def data_args(q):
+        q.add_argument("--data-root", default=None,
+                       help="folder holding the datasets (default $FMAPJAX_DATA)")
+        q.add_argument("--set", action="append", metavar="SECTION.FIELD=VALUE",
+                       help="override a config field, e.g. --set train.steps=2000")
+
+    pp = sub.add_parser("preprocess", help="eigenpairs for every shape and geodesic matrices "
+                                           "for test shapes of a dataset, into the cache")
+    pp.add_argument("dataset")
+    pp.add_argument("--config", default=None)
+    data_args(pp)
+    pp.set_defaults(run=_preprocess)
+
+    t = sub.add_parser("train", help="train a model from a TOML config (experiments/*.toml)")
+    t.add_argument("config")
+    t.add_argument("--run-dir", default=None, help="default runs/NAME; resumes if present")
+    data_args(t)
+    t.set_defaults(run=_train)
+
+    e = sub.add_parser("eval", help="geodesic errors of a trained model on every test pair")
+    e.add_argument("checkpoint", help="a run folder (runs/NAME)")
+    e.add_argument("--dataset", default=None, help="default: the training dataset")
+    e.add_argument("--split", default="test")
+    e.add_argument("--out", default=None, help="default CHECKPOINT/eval_DATASET")
+    data_args(e)
+    e.set_defaults(run=_eval)
+
+    a = sub.add_parser("align", help="per-shape rotations into the frame of a reference mesh, "
+                                     "from meshes alone")
+    a.add_argument("meshes", nargs="+")
+    a.add_argument("--reference", required=True)
+    a.add_argument("--out", required=True, help="alignment JSON file to write")
+    a.set_defaults(run=_align)
     return p
 
 

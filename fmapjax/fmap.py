@@ -124,23 +124,25 @@ def solve_quadratic(A, B, mask=None, alpha=0.0, ops1=None, ops2=None, beta=0.0):
 def nn_query(x: jax.Array, y: jax.Array, chunk: int = 1024) -> jax.Array:
     """(m,) index of the nearest row of x (n, k) for each row of y (m, k), Euclidean.
 
-    Brute force by ‖x‖² − 2 y·x, `chunk` query rows at a time so memory is O(chunk · n).
+    Brute force by argmin ‖x‖² − 2 y·x, in chunks of at most `chunk` query rows so memory
+    stays O(chunk · n); the chunks split m evenly, so no work is wasted on padding.
     """
     m = y.shape[0]
-    chunk = min(chunk, m)
-    pad = (-m) % chunk
-    yp = jnp.pad(y, ((0, pad), (0, 0))).reshape(-1, chunk, y.shape[1])
+    n_chunks = -(-m // min(chunk, m))
+    size = -(-m // n_chunks)
+    yp = jnp.pad(y, ((0, n_chunks * size - m), (0, 0))).reshape(n_chunks, size, y.shape[1])
     xx = (x * x).sum(1)
+    xt = -2.0 * x.T
 
     def one(yc):
-        return jnp.argmin(xx[None, :] - 2.0 * yc @ x.T, axis=1)
+        return jnp.argmin(xx[None, :] + yc @ xt, axis=1)
 
     return jax.lax.map(one, yp).reshape(-1)[:m]
 
 
 def default_chunk(n1: int) -> int:
     """Query rows per chunk so one chunk's distance block stays near 64 MB of float32."""
-    return int(max(64, min(4096, 2 ** 24 // max(n1, 1))))
+    return int(max(64, min(8192, 2 ** 24 // max(n1, 1))))
 
 
 def to_p2p(C12: jax.Array, evecs1: jax.Array, evecs2: jax.Array) -> jax.Array:

@@ -144,3 +144,30 @@ def match_axiomatic(mesh1: Mesh, mesh2: Mesh, config: AxiomaticConfig = Axiomati
         C12_zo = np.asarray(C12_zo)
         t["zoomout"] = time.perf_counter() - t0
     return Match(np.asarray(C12), np.asarray(p2p_21), C12_zo, p2p_21_zo, t)
+
+
+# --------------------------------------------------------------------------------------
+# Learned pipeline
+
+
+def learned_features(net_config, params, xyz: np.ndarray) -> jnp.ndarray:
+    """(n, d) features of a prepared shape's network input xyz (n, 3)."""
+    from fmapjax.train import features
+
+    return features(net_config, params, jnp.asarray(xyz, jnp.float32))
+
+
+def match_features(feats1, evecs_trans1, evecs1, feats2, evecs_trans2, evecs2, k: int,
+                   zoomout_k: int | None = None, zoomout_step: int = 5):
+    """(C12, p2p_21, p2p_21 after ZoomOut or None) from per-vertex features (n, d) of two
+    shapes and their bases (evecs_trans (≥k, n), evecs (n, ≥k or ≥zoomout_k))."""
+    A = fmap.project(jnp.asarray(evecs_trans1), feats1, k)
+    B = fmap.project(jnp.asarray(evecs_trans2), feats2, k)
+    C12 = fmap.solve(A, B)
+    e1, e2 = jnp.asarray(evecs1), jnp.asarray(evecs2)
+    p2p = np.asarray(fmap.to_p2p(C12, e1, e2))
+    p2p_zo = None
+    if zoomout_k:
+        p2p_zo = np.asarray(zoomout.zoomout(C12, e1, e2, jnp.asarray(evecs_trans2), zoomout_k,
+                                            zoomout_step)[1])
+    return np.asarray(C12), p2p, p2p_zo

@@ -19,15 +19,6 @@ from fmapjax import fmap, losses
 from fmapjax.nets.pointnet2 import PointNet2, PointNet2Config
 
 
-@dataclasses.dataclass(frozen=True)
-class TrainConfig:
-    """Optimisation settings (defaults: the paper's)."""
-
-    lr: float = 1e-4
-    weights: losses.LossWeights = losses.LossWeights()
-    net: PointNet2Config = PointNet2Config()
-
-
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class TrainState:
@@ -38,12 +29,10 @@ class TrainState:
     step: jax.Array
 
 
-def init_state(config: TrainConfig, key: jax.Array, n_points: int) -> tuple[TrainState, Callable]:
-    """Initialise the network and Adam; returns (state, optimiser)."""
-    model = PointNet2(config.net)
-    params = jax.jit(model.init)(key, jnp.zeros((1, n_points, 3), jnp.float32))
-    tx = optax.adam(config.lr)
-    return TrainState(params, tx.init(params), jnp.zeros((), jnp.int32)), tx
+def init_state(net: PointNet2Config, tx, key: jax.Array, n_points: int) -> TrainState:
+    """Initialise the network's params and the optimiser `tx` (e.g. `optax.adam(1e-4)`)."""
+    params = jax.jit(PointNet2(net).init)(key, jnp.zeros((1, n_points, 3), jnp.float32))
+    return TrainState(params, tx.init(params), jnp.zeros((), jnp.int32))
 
 
 def pair_losses(feats1, feats2, batch, weights):
@@ -56,15 +45,15 @@ def pair_losses(feats1, feats2, batch, weights):
         C12, C21, batch["evals1"], batch["evals2"])
 
 
-def make_train_step(config: TrainConfig, tx) -> Callable:
+def make_train_step(net: PointNet2Config, weights: losses.LossWeights, tx) -> Callable:
     """`step(state, batch) -> (state, metrics)`, jitted (one compile per batch shape)."""
-    model = PointNet2(config.net)
+    model = PointNet2(net)
 
     def loss_fn(params, batch):
         xyz = jnp.concatenate([batch["xyz1"], batch["xyz2"]], 0)  # one siamese forward
         feats = model.apply(params, xyz)
         nb = batch["xyz1"].shape[0]
-        total, terms = pair_losses(feats[:nb], feats[nb:], batch, config.weights)
+        total, terms = pair_losses(feats[:nb], feats[nb:], batch, weights)
         return total.mean(), {name: v.mean() for name, v in terms.items()}
 
     @jax.jit
@@ -80,3 +69,102 @@ def make_train_step(config: TrainConfig, tx) -> Callable:
 def features(config: PointNet2Config, params, xyz: jax.Array) -> jax.Array:
     """Per-point features (n, d) of one shape's points xyz (n, 3)."""
     return PointNet2(config).apply(params, xyz[None])[0]
+
+
+# --------------------------------------------------------------------------------------
+# The loop (the edge: files, checkpoints, progress)
+
+
+def fit(config, shapes, run_dir, progress: bool = True, stop_after: int | None = None):
+    """Train `config` (an `ExperimentConfig`) on prepared `shapes`, in `run_dir`.
+
+    Writes run_dir/config.json, run_dir/log.jsonl (one line per `log_every` steps: step,
+    loss, each term, seconds) and orbax checkpoints every `checkpoint_every` steps and at the
+    end (two kept). If run_dir holds a checkpoint, training resumes from the latest: batches
+    depend only on (seed, step), so the result equals an uninterrupted run's. `stop_after`
+    ends this call after that many steps (as an interruption would). Returns the state.
+    """
+    import json
+    import time
+    from pathlib import Path
+
+    import numpy as np
+    import orbax.checkpoint as ocp
+
+    from fmapjax.config import to_dict
+    from fmapjax.data.prepare import sample_batch
+
+    run_dir = Path(run_dir).resolve()
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / "config.json").write_text(json.dumps(to_dict(config), indent=1))
+    opt, data = config.train, config.data
+    tx = optax.adam(opt.lr)
+    state = init_state(config.net, tx, jax.random.PRNGKey(opt.seed), data.n_points)
+    manager = ocp.CheckpointManager(run_dir / "checkpoints",
+                                    options=ocp.CheckpointManagerOptions(max_to_keep=2))
+    start = manager.latest_step() or 0
+    if start:
+        state = manager.restore(start, args=ocp.args.StandardRestore(state))
+    log_path = run_dir / "log.jsonl"
+    if log_path.exists():  # drop lines past the checkpoint we resume from
+        kept = [line for line in log_path.read_text().splitlines()
+                if line and json.loads(line)["step"] <= start]
+        log_path.write_text("".join(line + "\n" for line in kept))
+    step_fn = make_train_step(config.net, config.loss, tx)
+    end = opt.steps if stop_after is None else min(opt.steps, start + stop_after)
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=opt.steps, initial=start, desc=config.name, unit="step")
+    t0 = time.perf_counter()
+    with open(log_path, "a") as log:
+        for t in range(start, end):
+            batch = sample_batch(shapes, opt.batch, data.n_points, opt.seed, t)
+            state, metrics = step_fn(state, batch)
+            done = t + 1
+            if done % opt.log_every == 0 or done == end:
+                m = {k: float(v) for k, v in metrics.items()}
+                if not np.isfinite(m["loss"]):
+                    raise FloatingPointError(f"loss became {m['loss']} at step {done}; "
+                                             f"last checkpoint: step {manager.latest_step()}")
+                log.write(json.dumps({"step": done, **m,
+                                      "seconds": round(time.perf_counter() - t0, 3)}) + "\n")
+                log.flush()
+                if bar is not None:
+                    bar.set_postfix(loss=f"{m['loss']:.4g}")
+            if done % opt.checkpoint_every == 0 or done == opt.steps:
+                manager.save(done, args=ocp.args.StandardSave(state))
+            if bar is not None:
+                bar.update(1)
+    manager.wait_until_finished()
+    manager.close()
+    if bar is not None:
+        bar.close()
+    return state
+
+
+def load_params(run_dir, step: int | None = None):
+    """(params, config) of a run's checkpoint (latest unless `step`)."""
+    import json
+    from pathlib import Path
+
+    import orbax.checkpoint as ocp
+
+    from fmapjax.config import from_dict
+    from fmapjax.errors import InputError
+
+    run_dir = Path(run_dir).resolve()
+    cfg_path = run_dir / "config.json"
+    if not cfg_path.is_file():
+        raise InputError(f"{run_dir}: not a training run (no config.json)")
+    config = from_dict(json.loads(cfg_path.read_text()), str(cfg_path))
+    manager = ocp.CheckpointManager(run_dir / "checkpoints")
+    step = manager.latest_step() if step is None else step
+    if step is None:
+        raise InputError(f"{run_dir}: no checkpoint saved yet")
+    tx = optax.adam(config.train.lr)
+    abstract = init_state(config.net, tx, jax.random.PRNGKey(0), config.data.n_points)
+    state = manager.restore(step, args=ocp.args.StandardRestore(abstract))
+    manager.close()
+    return state.params, config

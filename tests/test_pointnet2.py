@@ -1,6 +1,7 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
 import pytest
 
 from fmapjax import fmap, evaluate, geodesics, losses, mesh as M, train
@@ -111,9 +112,9 @@ def limb_batch(limb_pair):
 
 
 def _train(batch, steps, lr, laplacian):
-    cfg = train.TrainConfig(lr=lr, net=SMALL, weights=losses.LossWeights(laplacian=laplacian))
-    state, tx = train.init_state(cfg, jax.random.PRNGKey(0), 512)
-    step = train.make_train_step(cfg, tx)
+    tx = optax.adam(lr)
+    state = train.init_state(SMALL, tx, jax.random.PRNGKey(0), 512)
+    step = train.make_train_step(SMALL, losses.LossWeights(laplacian=laplacian), tx)
     start = state
     history = []
     for _ in range(steps):

@@ -111,3 +111,30 @@ def cut(shape: Generated, normal=(0.0, 1.0, 0.0), offset: float = 0.3) -> Genera
     faces = shape.mesh.faces[keep[shape.mesh.faces].all(1)]
     mesh = validate(shape.mesh.vertices, faces, name=f"cut({shape.mesh.name})")
     return Generated(mesh, shape.params[mesh.kept])
+
+
+def write_dataset(folder, n_shapes: int = 6, n_vertices: int = 1200, n_test: int = 2,
+                  n_reference: int = 500, seed: int = 0) -> list[str]:
+    """Write limbs in several poses as a dataset folder in the benchmarks' format:
+    off/NAME.off, corres/NAME.vts (1-based vertex nearest to each of `n_reference` shared
+    sphere points), train.txt and test.txt. Returns the shape names."""
+    from pathlib import Path
+
+    from fmapjax.mesh import write_mesh
+
+    folder = Path(folder)
+    (folder / "off").mkdir(parents=True, exist_ok=True)
+    (folder / "corres").mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(seed)
+    reference = sphere_points(n_reference, rng)
+    names = []
+    for i in range(n_shapes):
+        shape = limb(n_vertices + 37 * i, angle=float(rng.uniform(-60, 60)), seed=seed + 100 + i)
+        name = f"limb_{i:03d}"
+        write_mesh(folder / "off" / f"{name}.off", shape.mesh)
+        vts = cKDTree(shape.params).query(reference)[1] + 1
+        np.savetxt(folder / "corres" / f"{name}.vts", vts, fmt="%d")
+        names.append(name)
+    (folder / "train.txt").write_text("\n".join(names[: n_shapes - n_test]) + "\n")
+    (folder / "test.txt").write_text("\n".join(names[n_shapes - n_test:]) + "\n")
+    return names

@@ -1,0 +1,94 @@
+"""Automatic per-shape alignment vs the rotation the ground truth implies.
+
+    python benchmarks/alignment.py [--datasets FAUST_r SCAPE_a SMAL_r] [--write]
+
+Alignments are produced from meshes alone (`fmapjax.align`); the ground truth (.vts) is
+read here only to measure them: for shapes i and the dataset's reference shape r, Kabsch on
+corresponding points gives the rotation between them, and the error of shape i is the
+angle of the residual rotation between aligned i and aligned r. The absolute frame of the
+reference is checked against the stored up axis. --write saves the alignments as
+experiments/alignments/NAME.json. Also: the same on randomly rotated copies (seeded, any
+rotation in SO(3)) of every shape, to show the method does not depend on the input frame.
+"""
+import argparse
+import sys
+import time
+import warnings
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).parent))
+import common  # noqa: E402
+
+ap = argparse.ArgumentParser()
+ap.add_argument("--datasets", nargs="+", default=["FAUST_r", "SCAPE_a", "SMAL_r"])
+ap.add_argument("--write", action="store_true")
+ap.add_argument("--rotated", action="store_true", help="also align randomly rotated copies")
+args = ap.parse_args()
+common.pin_threads(2)
+warnings.simplefilter("ignore")
+
+import numpy as np  # noqa: E402
+
+from fmapjax import align, mesh as M  # noqa: E402
+from fmapjax.data import datasets as D  # noqa: E402
+
+root = common.data_root()
+REFERENCE = {"FAUST_r": ("FAUST_r", "tr_reg_000"), "SCAPE_a": ("FAUST_r", "tr_reg_000"),
+             "SMAL_r": ("SMAL_r", None)}
+
+
+def angle(R):
+    return float(np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1))))
+
+
+for name in args.datasets:
+    shapes = D.shape_names(name, root=root)
+    ref_ds, ref_shape = REFERENCE[name]
+    ref_shape = ref_shape or shapes[0]
+    ref_mesh = D.load_shape(ref_ds, ref_shape, root)
+    meshes = {s: D.load_shape(name, s, root) for s in shapes}
+    t0 = time.perf_counter()
+    humans = name != "SMAL_r"
+    auto = {s: align.reference_rotation(m, ref_mesh, align.IDENTITY, f"{ref_ds}/{ref_shape}",
+                                        resolve_facing=humans)
+            for s, m in meshes.items()}
+    secs = (time.perf_counter() - t0) / len(shapes)
+    geo = {s: align.geometric_rotation(m) for s, m in meshes.items()}
+    if args.write:
+        out = Path(__file__).resolve().parents[1] / "experiments" / "alignments" / f"{name}.json"
+        align.save_alignments(out, auto, meta={
+            "method": f"axiomatic map to {ref_ds}/{ref_shape} (taken as the common frame: "
+                      "up +y, facing +z, as stored), then robust Kabsch on matched points",
+            "command": "python benchmarks/alignment.py --write", "date": time.strftime("%Y-%m-%d"),
+            "ground_truth_used": False})
+    # measurement (ground truth used only here)
+    ds_ref = ref_shape if ref_ds == name else shapes[0]
+    vts = {s: D.load_vts(name, s, meshes[s].n_vertices, root) for s in shapes}
+    for label, result in (("reference", auto), ("geometric", geo)):
+        errs = []
+        for s in shapes:
+            ai, ar = align.apply(meshes[s], result[s]), align.apply(meshes[ds_ref], result[ds_ref])
+            R = align.kabsch(ai.vertices[vts[s]], ar.vertices[vts[ds_ref]])
+            errs.append(angle(R))
+        errs = np.array(errs)
+        up_true = {"+y": [0, 1.0, 0], "+x": [1.0, 0, 0]}[D.spec(name).up]
+        up_err = [float(np.degrees(np.arccos(np.clip((result[s].rotation @ up_true)[1], -1, 1))))
+                  for s in shapes]
+        worst = shapes[int(errs.argmax())]
+        print(f"{name} {label}: {len(shapes)} shapes vs {ds_ref}: median {np.median(errs):.1f} deg, "
+              f"p95 {np.percentile(errs, 95):.1f}, >30 deg: {(errs > 30).sum()} (worst {worst} "
+              f"{errs.max():.1f}); up axis vs stored: median {np.median(up_err):.1f}, "
+              f"max {max(up_err):.1f}" + (f"; {secs:.1f} s/shape" if label == "reference" else ""),
+              flush=True)
+    if args.rotated:
+        rng = np.random.default_rng(0)
+        errs = []
+        for s in shapes:
+            Q = M.random_rotation(rng)
+            a = align.reference_rotation(M.rotate(meshes[s], Q), ref_mesh, align.IDENTITY,
+                                         resolve_facing=humans)
+            errs.append(angle(a.rotation @ Q @ auto[s].rotation.T))
+        errs = np.array(errs)
+        print(f"{name} reference, randomly rotated inputs: deviation from the unrotated "
+              f"result median {np.median(errs):.1f} deg, max {errs.max():.1f}", flush=True)
+print(common.machine())

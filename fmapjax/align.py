@@ -1,0 +1,220 @@
+"""Per-shape canonical orientation, found without ground-truth correspondences.
+
+The common frame is the paper's weak supervision: up +y, facing +z (FAUST_r's own frame).
+Two methods, composable:
+
+- `geometric_rotation` (absolute, no reference): the up axis is the principal axis of
+  largest variance of the surface (true of every FAUST_r and SCAPE_a shape, standing or
+  crouching); its sign and the facing direction come from votes of simple shape statistics
+  (mass skew along up, toes ahead of ankles). Fast, but the sign votes fail on some poses.
+- `reference_rotation` (relative): match the shape to a reference shape already in the
+  frame with the axiomatic pipeline (intrinsic, so blind to how the shape is turned), then
+  fit the rotation to the matched points (robust Kabsch on the best-matched half). It
+  recovers any rotation in SO(3).
+
+`Alignment` carries the rotation, a confidence in [0, 1] and how it was obtained; applying
+one rotates about the area-weighted centroid and leaves the centroid in place.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+
+from fmapjax.errors import DataError
+from fmapjax.mesh import Mesh, centroid, face_areas
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Alignment:
+    """rotation (3, 3): x ↦ R (x − c) + c puts the shape in the common frame; confidence in
+    [0, 1]; method: how the rotation was obtained ('geometric', 'reference:NAME',
+    'manual', 'identity')."""
+
+    rotation: np.ndarray
+    confidence: float
+    method: str
+
+    def to_json(self) -> dict:
+        return {"rotation": np.round(self.rotation, 8).tolist(),
+                "confidence": round(float(self.confidence), 4), "method": self.method}
+
+    @staticmethod
+    def from_json(entry: dict, where: str = "") -> "Alignment":
+        try:
+            r = np.asarray(entry["rotation"], dtype=np.float64)
+            conf, method = float(entry["confidence"]), str(entry["method"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise DataError(f"{where}: malformed alignment entry ({exc!r})") from None
+        if r.shape != (3, 3) or not np.allclose(r @ r.T, np.eye(3), atol=1e-5) \
+                or np.linalg.det(r) < 0:
+            raise DataError(f"{where}: 'rotation' is not a 3×3 rotation matrix")
+        return Alignment(r, conf, method)
+
+
+IDENTITY = Alignment(np.eye(3), 1.0, "identity")
+
+
+def apply(mesh: Mesh, alignment: Alignment) -> Mesh:
+    """Rotate `mesh` about its centroid by the alignment's rotation."""
+    c = centroid(mesh)
+    return mesh.replace(vertices=(mesh.vertices - c) @ alignment.rotation.T + c)
+
+
+def vertex_weights(mesh: Mesh) -> np.ndarray:
+    """(n,) lumped (barycentric) vertex areas, summing to 1."""
+    w = np.zeros(mesh.n_vertices)
+    np.add.at(w, mesh.faces.ravel(), np.repeat(face_areas(mesh.vertices, mesh.faces) / 3, 3))
+    return w / w.sum()
+
+
+# --------------------------------------------------------------------------------------
+# Absolute: principal axes and sign votes
+
+
+def principal_axes(mesh: Mesh) -> tuple[np.ndarray, np.ndarray]:
+    """(eigenvalues (3,) descending, axes (3, 3) as columns) of the area-weighted
+    covariance of the surface."""
+    w = vertex_weights(mesh)
+    x = mesh.vertices - (w[:, None] * mesh.vertices).sum(0)
+    cov = (w[:, None, None] * x[:, :, None] * x[:, None, :]).sum(0)
+    ev, axes = np.linalg.eigh(cov)
+    return ev[::-1], axes[:, ::-1]
+
+
+def _frame(up: np.ndarray, forward: np.ndarray) -> np.ndarray:
+    """Rotation whose rows are (x, y = up, z = forward), orthonormalised, det +1."""
+    up = up / np.linalg.norm(up)
+    forward = forward - (forward @ up) * up
+    forward /= np.linalg.norm(forward)
+    return np.stack([np.cross(up, forward), up, forward])
+
+
+def toe_offset(x: np.ndarray, w: np.ndarray, up: np.ndarray, forward: np.ndarray) -> float:
+    """How far the lowest 4% of the height (the feet) lies ahead, along `forward`, of the
+    slice at 6–12% (the ankles): positive when toes point forward. x (n, 3) centred
+    positions, w (n,) vertex weights. On FAUST_r in its true frame it is positive for all
+    90 consistently faced shapes."""
+    h = x @ up
+    t = (h - h.min()) / np.ptp(h)
+    foot, ankle = t < 0.04, (t > 0.06) & (t < 0.12)
+    if w[foot].sum() == 0 or w[ankle].sum() == 0:
+        return 0.0
+    f = x @ forward
+    return float((w[foot] * f[foot]).sum() / w[foot].sum()
+                 - (w[ankle] * f[ankle]).sum() / w[ankle].sum())
+
+
+def geometric_rotation(mesh: Mesh) -> Alignment:
+    """Absolute orientation from shape statistics alone (see the module docstring).
+
+    Up = the principal axis of largest variance; its sign: the surface's mass skews
+    towards the head (long legs below). Facing: of the two horizontal principal axes the
+    one of smaller variance (shoulders span the larger), signed so that the lowest slice
+    (the feet) lies ahead of the slice above it (toes ahead of ankles).
+    Confidence: the product of how distinct the axes are and how clear the votes are.
+    """
+    ev, axes = principal_axes(mesh)
+    w = vertex_weights(mesh)
+    x = mesh.vertices - (w[:, None] * mesh.vertices).sum(0)
+    up = axes[:, 0]
+    h = x @ up
+    skew = (w * h ** 3).sum() / (w * h ** 2).sum() ** 1.5
+    if skew > 0:  # mass towards +h means a long tail (legs) towards −h: flip
+        up, h = -up, -h
+    fwd = axes[:, 2]
+    toe = toe_offset(x, w, up, fwd)
+    if toe < 0:
+        fwd = -fwd
+    distinct = min(1.0, (ev[0] / ev[1] - 1)) * min(1.0, 4 * (ev[1] / ev[2] - 1))
+    clarity = min(1.0, abs(skew) / 0.2) * min(1.0, abs(toe) / (0.02 * np.ptp(h)))
+    return Alignment(_frame(up, fwd), float(np.clip(distinct * clarity, 0, 1)), "geometric")
+
+
+# --------------------------------------------------------------------------------------
+# Relative: intrinsic matching to a reference, then a robust rigid fit
+
+
+def kabsch(src: np.ndarray, dst: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
+    """(3, 3) rotation R minimising Σ w |R (src − c_s) − (dst − c_d)|² (no reflection)."""
+    w = np.ones(len(src)) if weights is None else weights
+    w = w / w.sum()
+    a = src - (w[:, None] * src).sum(0)
+    b = dst - (w[:, None] * dst).sum(0)
+    u, _, vt = np.linalg.svd((w[:, None] * b).T @ a)
+    d = np.sign(np.linalg.det(u @ vt))
+    return u @ np.diag([1.0, 1.0, d]) @ vt
+
+
+def robust_kabsch(src: np.ndarray, dst: np.ndarray, keep: float = 0.5, iterations: int = 5):
+    """Kabsch refit on the `keep` fraction of pairs with the smallest residuals, repeated.
+    Returns (R, share of pairs within 10% of the shape's size after the fit)."""
+    R = kabsch(src, dst)
+    a = src - src.mean(0)
+    b = dst - dst.mean(0)
+    for _ in range(iterations):
+        res = np.linalg.norm(a @ R.T - b, axis=1)
+        inliers = res <= np.quantile(res, keep)
+        R = kabsch(src[inliers], dst[inliers])
+    size = np.sqrt((b ** 2).sum(1).mean())
+    res = np.linalg.norm(a @ R.T - b, axis=1)
+    return R, float((res < 0.1 * size).mean())
+
+
+def reference_rotation(mesh: Mesh, reference: Mesh, reference_alignment: Alignment = IDENTITY,
+                       name: str = "reference", cache_dir=None,
+                       resolve_facing: bool = True) -> Alignment:
+    """Rotation putting `mesh` in the frame of `reference` (itself put in the common frame
+    by `reference_alignment`), from an axiomatic point map between the two.
+
+    resolve_facing: settle the facing sign with `toe_offset` (for humans; turn off for
+    other classes). Confidence: the share of matched points within 10% of the shape's size
+    after the fit."""
+    from fmapjax.pipeline import match_axiomatic
+
+    ref = apply(reference, reference_alignment)
+    match = match_axiomatic(ref, mesh, cache_dir=cache_dir)
+    p2p = match.best  # mesh's vertex i ↔ ref's vertex p2p[i]
+    R, inlier_share = robust_kabsch(mesh.vertices, ref.vertices[p2p])
+    method = f"reference:{name}"
+    if resolve_facing:
+        # A left–right flipped map (the symmetric flip intrinsic maps are prone to) fits
+        # best as a half turn about the up axis: the feet decide which way is forward.
+        w = vertex_weights(mesh)
+        x = (mesh.vertices - (w[:, None] * mesh.vertices).sum(0)) @ R.T
+        if toe_offset(x, w, np.array([0.0, 1, 0]), np.array([0.0, 0, 1])) < 0:
+            R = np.diag([-1.0, 1.0, -1.0]) @ R
+            method += "+toe-flip"
+    return Alignment(R, inlier_share, method)
+
+
+# --------------------------------------------------------------------------------------
+# Alignment files: {shape name: entry}
+
+
+def save_alignments(path: str | os.PathLike, alignments: dict[str, Alignment],
+                    meta: dict | None = None) -> None:
+    """Write alignments as JSON (`meta` records how they were produced)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    doc = {"meta": meta or {}, "shapes": {k: a.to_json() for k, a in sorted(alignments.items())}}
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(doc, indent=1))
+    os.replace(tmp, path)
+
+
+def load_alignments(path: str | os.PathLike) -> dict[str, Alignment]:
+    """Read a file written by `save_alignments`; errors name the file and the shape."""
+    path = Path(path)
+    try:
+        doc = json.loads(path.read_text())
+        shapes = doc["shapes"]
+    except FileNotFoundError:
+        raise DataError(f"{path}: no such alignment file") from None
+    except (json.JSONDecodeError, KeyError, TypeError) as exc:
+        raise DataError(f"{path}: not an alignment file ({exc!r})") from None
+    return {name: Alignment.from_json(e, f"{path}: shape {name!r}") for name, e in shapes.items()}

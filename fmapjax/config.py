@@ -1,0 +1,130 @@
+"""Experiment configs as data: TOML files mapped onto frozen dataclasses.
+
+Defaults are the paper's (Adam 1e-4, 8 pairs, 3000 points, k = 30, 10000 steps,
+L = E1 + E2 + 0.001 E3 on raw eigenvalues). Any field can be overridden by a dotted
+assignment: `--set train.steps=2000 --set loss.laplacian=1.0`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+import typing
+from pathlib import Path
+
+from fmapjax.errors import InputError
+from fmapjax.losses import LossWeights
+from fmapjax.nets.pointnet2 import PointNet2Config
+
+
+@dataclasses.dataclass(frozen=True)
+class DataConfig:
+    """dataset: a name under the data root (FAUST_r, SCAPE_a, SMAL_r, or any folder with
+    off/ and optional corres/, train.txt, test.txt); split for training; k eigenpairs;
+    n_points sampled per shape per step; alignment: 'file' (experiments/alignments/NAME.json),
+    'none' (as stored), or 'random' (a seeded random rotation per shape: the ablation);
+    net_area: the area shapes are scaled to before the network (0.5 ≈ a height-1 human,
+    the scale the default radii expect); evals: 'raw' (of the unit-area shape) or 'max'
+    (divided by the largest of the k)."""
+
+    dataset: str = "FAUST_r"
+    split: str = "train"
+    k: int = 30
+    n_points: int = 3000
+    alignment: str = "file"
+    net_area: float = 0.5
+    evals: str = "raw"
+
+
+@dataclasses.dataclass(frozen=True)
+class OptimConfig:
+    """steps, batch (pairs per step), lr, seed; checkpoint_every / log_every in steps."""
+
+    steps: int = 10000
+    batch: int = 8
+    lr: float = 1e-4
+    seed: int = 0
+    checkpoint_every: int = 200
+    log_every: int = 10
+
+
+@dataclasses.dataclass(frozen=True)
+class EvalConfig:
+    """ZoomOut settings for evaluation and matching."""
+
+    zoomout_k: int = 110
+    zoomout_step: int = 5
+
+
+@dataclasses.dataclass(frozen=True)
+class ExperimentConfig:
+    name: str = "experiment"
+    data: DataConfig = DataConfig()
+    train: OptimConfig = OptimConfig()
+    loss: LossWeights = LossWeights()
+    net: PointNet2Config = PointNet2Config()
+    eval: EvalConfig = EvalConfig()
+
+
+def _coerce(cls, value, where: str):
+    """Build dataclass `cls` (or a plain field type) from TOML data, naming bad keys."""
+    if dataclasses.is_dataclass(cls):
+        if not isinstance(value, dict):
+            raise InputError(f"{where}: expected a table")
+        hints = typing.get_type_hints(cls)
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(value) - names
+        if unknown:
+            raise InputError(f"{where}: unknown field(s) {', '.join(sorted(unknown))}")
+        return cls(**{k: _coerce(hints[k], v, f"{where}.{k}") for k, v in value.items()})
+    origin = typing.get_origin(cls) or cls
+    if origin is tuple:
+        return tuple(tuple(x) if isinstance(x, list) else x for x in value)
+    if origin is float and isinstance(value, int):
+        return float(value)
+    if origin in (int, float, str, bool) and not isinstance(value, origin):
+        raise InputError(f"{where}: expected {origin.__name__}, got {value!r}")
+    return value
+
+
+def to_dict(config) -> dict:
+    return dataclasses.asdict(config)
+
+
+def from_dict(data: dict, where: str = "config") -> ExperimentConfig:
+    return _coerce(ExperimentConfig, data, where)
+
+
+def _parse_value(text: str):
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text  # a bare string
+
+
+def apply_overrides(data: dict, overrides: list[str]) -> dict:
+    """Apply 'a.b=value' assignments (values in TOML syntax) to a nested dict."""
+    for item in overrides:
+        if "=" not in item:
+            raise InputError(f"--set {item!r}: expected section.field=value")
+        key, text = item.split("=", 1)
+        parts = key.strip().split(".")
+        node = data
+        for p in parts[:-1]:
+            node = node.setdefault(p, {})
+        node[parts[-1]] = _parse_value(text.strip())
+    return data
+
+
+def load(path: str | Path | None, overrides: list[str] = ()) -> ExperimentConfig:
+    """Read a TOML config (None: the defaults) and apply overrides."""
+    data = {}
+    if path is not None:
+        path = Path(path)
+        try:
+            data = tomllib.loads(path.read_text())
+        except FileNotFoundError:
+            raise InputError(f"{path}: no such config file") from None
+        except tomllib.TOMLDecodeError as exc:
+            raise InputError(f"{path}: invalid TOML ({exc})") from None
+    return from_dict(apply_overrides(data, list(overrides)), str(path or "config"))

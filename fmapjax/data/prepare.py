@@ -1,0 +1,98 @@
+"""Shapes made ready for learning, and batches of sampled pairs.
+
+`prepare` loads a dataset split, applies each shape's alignment, computes (or reads from
+the cache) its eigenpairs on the unit-area shape, and keeps per shape: network input xyz
+(aligned, centred, scaled to `net_area`), evecs_trans and evals. `sample_batch` draws pairs
+and points; it is a pure function of (prepared data, seed, step), so a resumed run sees the
+same batches as an uninterrupted one.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+
+from fmapjax import align
+from fmapjax.config import DataConfig
+from fmapjax.data import datasets
+from fmapjax.errors import DataError
+from fmapjax.mesh import Mesh, center, normalise, random_rotation, scale_to_area
+from fmapjax.spectral import cached_eigenpairs
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Shape:
+    """One prepared shape: `mesh` aligned and at unit area (for geodesics and maps),
+    xyz (n, 3) float32 network input, evecs (n, k), evecs_trans (k, n), evals (k,)."""
+
+    name: str
+    mesh: Mesh
+    xyz: np.ndarray
+    evecs: np.ndarray
+    evecs_trans: np.ndarray
+    evals: np.ndarray
+
+
+def alignment_file(dataset: str) -> Path:
+    """experiments/alignments/DATASET.json beside the package (the repository layout)."""
+    return Path(__file__).resolve().parents[2] / "experiments" / "alignments" / f"{dataset}.json"
+
+
+def alignments_for(config: DataConfig, names: list[str], seed: int = 0) -> dict:
+    """The rotation of every shape under `config.alignment`."""
+    if config.alignment == "none":
+        return {n: align.IDENTITY for n in names}
+    if config.alignment == "random":
+        rng = np.random.default_rng(seed)
+        return {n: align.Alignment(random_rotation(rng), 0.0, "random") for n in names}
+    if config.alignment != "file":
+        raise DataError(f"data.alignment={config.alignment!r}: use 'file', 'none' or 'random'")
+    path = alignment_file(config.dataset)
+    table = align.load_alignments(path)
+    missing = [n for n in names if n not in table]
+    if missing:
+        raise DataError(f"{path}: no alignment for shape {missing[0]!r} "
+                        f"({len(missing)} missing); run benchmarks/alignment.py --write")
+    return {n: table[n] for n in names}
+
+
+def prepare_shape(name: str, mesh: Mesh, alignment: align.Alignment, config: DataConfig,
+                  cache_dir=None) -> Shape:
+    """Align, normalise and decompose one mesh."""
+    unit = normalise(align.apply(mesh, alignment))
+    spec = cached_eigenpairs(unit, config.k, cache_dir)
+    evals = spec.evals if config.evals == "raw" else spec.evals / spec.evals[-1]
+    xyz = scale_to_area(center(unit), config.net_area).vertices.astype(np.float32)
+    return Shape(name, unit, xyz, spec.evecs, spec.evecs_trans, evals.astype(np.float32))
+
+
+def prepare(config: DataConfig, split: str | None = None, root=None, cache_dir=None,
+            progress=None) -> list[Shape]:
+    """Prepared shapes of `config.dataset`'s split (default `config.split`).
+    `progress` wraps the iteration (e.g. tqdm) at the caller's edge."""
+    names = datasets.shape_names(config.dataset, split or config.split, root)
+    if not names:
+        raise DataError(f"{config.dataset}: the {split or config.split} split is empty")
+    rotations = alignments_for(config, names)
+    it = progress(names) if progress else names
+    return [prepare_shape(n, datasets.load_shape(config.dataset, n, root), rotations[n],
+                          config, cache_dir) for n in it]
+
+
+def sample_batch(shapes: list[Shape], batch: int, n_points: int, seed: int, step: int) -> dict:
+    """B random pairs (i ≠ j) with n_points random vertices each, as the train step wants:
+    xyz1/2 (B, N, 3), evecs_trans1/2 (B, k, N) scaled by n/N, evals1/2 (B, k)."""
+    rng = np.random.default_rng([seed, step])
+    out = {key: [] for key in ("xyz1", "xyz2", "evecs_trans1", "evecs_trans2", "evals1",
+                               "evals2")}
+    for _ in range(batch):
+        i, j = rng.choice(len(shapes), 2, replace=False)
+        for tag, s in (("1", shapes[i]), ("2", shapes[j])):
+            n = s.xyz.shape[0]
+            idx = rng.choice(n, n_points, replace=n < n_points)
+            out["xyz" + tag].append(s.xyz[idx])
+            out["evecs_trans" + tag].append(s.evecs_trans[:, idx] * (n / n_points))
+            out["evals" + tag].append(s.evals)
+    return {key: np.stack(v).astype(np.float32) for key, v in out.items()}

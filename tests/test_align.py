@@ -1,0 +1,85 @@
+import builtins
+import inspect
+
+import numpy as np
+import pytest
+
+from fmapjax import align, mesh as M
+from fmapjax.data import synthetic
+from fmapjax.errors import DataError
+
+
+def angle(R):
+    return np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1)))
+
+
+@pytest.fixture(scope="module")
+def reference():
+    return synthetic.limb(1400, angle=0.0, seed=11).mesh
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_reference_alignment_undoes_random_rotations(reference, seed, tmp_path_factory):
+    cache = tmp_path_factory.mktemp("cache")
+    shape = synthetic.limb(1500, angle=30.0, seed=20 + seed).mesh  # other pose, other mesh
+    base = align.reference_rotation(shape, reference, resolve_facing=False, cache_dir=cache)
+    Q = M.random_rotation(np.random.default_rng(seed))
+    turned = align.reference_rotation(M.rotate(shape, Q), reference, resolve_facing=False,
+                                      cache_dir=cache)
+    # the recovered rotation undoes Q: aligned(turned) == aligned(shape)
+    assert angle(turned.rotation @ Q @ base.rotation.T) < 5.0
+    # aligning the aligned shape again gives (nearly) the identity
+    again = align.reference_rotation(align.apply(shape, base), reference,
+                                     resolve_facing=False, cache_dir=cache)
+    assert angle(again.rotation) < 3.0
+    assert base.confidence > 0.5
+
+
+def test_sphere_gets_low_confidence():
+    a = align.geometric_rotation(synthetic.sphere(1500, seed=0).mesh)
+    assert a.confidence < 0.1
+    assert np.allclose(a.rotation @ a.rotation.T, np.eye(3), atol=1e-9)
+
+
+def test_kabsch_recovers_a_rotation(rng):
+    x = rng.normal(size=(200, 3))
+    R = M.random_rotation(rng)
+    assert angle(align.kabsch(x, x @ R.T) @ R.T) < 1e-4
+
+
+def test_alignment_file_roundtrip_and_errors(tmp_path, rng):
+    table = {"a": align.Alignment(M.random_rotation(rng), 0.7, "reference:x"),
+             "b": align.IDENTITY}
+    path = tmp_path / "al.json"
+    align.save_alignments(path, table, meta={"how": "test"})
+    back = align.load_alignments(path)
+    assert set(back) == {"a", "b"} and back["a"].method == "reference:x"
+    np.testing.assert_allclose(back["a"].rotation, table["a"].rotation, atol=1e-7)
+    path.write_text('{"shapes": {"c": {"rotation": [[1, 0], [0, 1]], "confidence": 1, '
+                    '"method": "manual"}}}')
+    with pytest.raises(DataError, match=r"al.json: shape 'c'.*not a 3×3 rotation"):
+        align.load_alignments(path)
+    path.write_text('{"shapes": {"d": {"confidence": 1}}}')
+    with pytest.raises(DataError, match=r"al.json: shape 'd': malformed"):
+        align.load_alignments(path)
+    with pytest.raises(DataError, match="no such alignment file"):
+        align.load_alignments(tmp_path / "missing.json")
+
+
+def test_alignment_never_reads_ground_truth(tmp_path, monkeypatch, reference):
+    names = synthetic.write_dataset(tmp_path / "GEN", n_shapes=2, n_vertices=1000)
+    opened = []
+    real_open = builtins.open
+
+    def spy(path, *a, **k):
+        opened.append(str(path))
+        return real_open(path, *a, **k)
+
+    monkeypatch.setattr(builtins, "open", spy)
+    for n in names:
+        m = M.read_mesh(tmp_path / "GEN" / "off" / f"{n}.off")
+        align.reference_rotation(m, reference, resolve_facing=False, cache_dir=tmp_path / "c")
+        align.geometric_rotation(m)
+    assert not [p for p in opened if p.endswith((".vts", ".baryc_gt"))]
+    source = inspect.getsource(align)
+    assert ".vts" not in source and "baryc_gt" not in source and "load_vts" not in source
