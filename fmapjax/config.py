@@ -38,7 +38,8 @@ class DataConfig:
 
 @dataclasses.dataclass(frozen=True)
 class OptimConfig:
-    """steps, batch (pairs per step), lr, seed; checkpoint_every / log_every in steps."""
+    """steps, batch (pairs per step), lr, seed; checkpoint_every / log_every in steps;
+    keep_checkpoints: how many to keep (0: all, for error-versus-steps curves)."""
 
     steps: int = 10000
     batch: int = 8
@@ -46,6 +47,7 @@ class OptimConfig:
     seed: int = 0
     checkpoint_every: int = 200
     log_every: int = 10
+    keep_checkpoints: int = 2
 
 
 @dataclasses.dataclass(frozen=True)

@@ -80,7 +80,7 @@ def fit(config, shapes, run_dir, progress: bool = True, stop_after: int | None =
 
     Writes run_dir/config.json, run_dir/log.jsonl (one line per `log_every` steps: step,
     loss, each term, seconds) and orbax checkpoints every `checkpoint_every` steps and at the
-    end (two kept). If run_dir holds a checkpoint, training resumes from the latest: batches
+    end (`keep_checkpoints` kept). If run_dir holds a checkpoint, training resumes from the latest: batches
     depend only on (seed, step), so the result equals an uninterrupted run's. `stop_after`
     ends this call after that many steps (as an interruption would). Returns the state.
     """
@@ -101,7 +101,8 @@ def fit(config, shapes, run_dir, progress: bool = True, stop_after: int | None =
     tx = optax.adam(opt.lr)
     state = init_state(config.net, tx, jax.random.PRNGKey(opt.seed), data.n_points)
     manager = ocp.CheckpointManager(run_dir / "checkpoints",
-                                    options=ocp.CheckpointManagerOptions(max_to_keep=2))
+                                    options=ocp.CheckpointManagerOptions(
+                                        max_to_keep=opt.keep_checkpoints or None))
     start = manager.latest_step() or 0
     if start:
         state = manager.restore(start, args=ocp.args.StandardRestore(state))

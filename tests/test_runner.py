@@ -1,0 +1,137 @@
+"""Config, datasets, batching, training loop, checkpoints and resume, evaluation, on small
+generated datasets."""
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import jax
+import numpy as np
+import pytest
+
+from fmapjax import cli, config as C, train
+from fmapjax.data import datasets, prepare, synthetic
+from fmapjax.errors import DataError, InputError
+
+TINY = ['data.dataset="GEN"', 'data.alignment="none"', "data.n_points=300", "data.k=10",
+        "train.batch=2", "train.log_every=1", "eval.zoomout_k=20", "eval.zoomout_step=5",
+        "net.npoint=[64,32,16,8]", "net.nsample=[8,8,8,8]",
+        "net.sa_mlp=[[8,8,16],[16,16,32],[32,32,64],[64,64,64]]",
+        "net.fp_mlp=[[32,32],[32,32],[32,16],[16,16,16]]", "net.out_dim=16"]
+
+
+@pytest.fixture(scope="module")
+def gen_root(tmp_path_factory):
+    root = tmp_path_factory.mktemp("data")
+    synthetic.write_dataset(root / "GEN", n_shapes=5, n_vertices=900, n_test=2)
+    return root
+
+
+def test_config_defaults_overrides_and_errors(tmp_path):
+    cfg = C.load(None)
+    assert (cfg.train.lr, cfg.train.batch, cfg.data.n_points, cfg.data.k, cfg.train.steps) == \
+        (1e-4, 8, 3000, 30, 10000)
+    assert cfg.loss.laplacian == 0.001
+    cfg = C.load(None, ["train.steps=7", "loss.laplacian=1", "net.norm=none"])
+    assert cfg.train.steps == 7 and cfg.loss.laplacian == 1.0 and cfg.net.norm == "none"
+    assert C.from_dict(C.to_dict(cfg)) == cfg
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[train]\nstepz = 3\n")
+    with pytest.raises(InputError, match=r"bad.toml.train: unknown field\(s\) stepz"):
+        C.load(bad)
+    with pytest.raises(InputError, match="expected int"):
+        C.load(None, ['train.steps="many"'])
+
+
+def test_shipped_configs_load():
+    from pathlib import Path
+
+    for p in sorted((Path(__file__).parents[1] / "experiments").glob("*.toml")):
+        assert C.load(p).name == p.stem
+
+
+def test_generic_dataset_splits_and_ground_truth(gen_root):
+    assert datasets.shape_names("GEN", "train", gen_root) == [f"limb_{i:03d}" for i in range(3)]
+    assert datasets.shape_names("GEN", "test", gen_root) == ["limb_003", "limb_004"]
+    m = datasets.load_shape("GEN", "limb_000", gen_root)
+    vts = datasets.load_vts("GEN", "limb_000", m.n_vertices, gen_root)
+    assert vts.shape == (500,) and vts.min() >= 0 and vts.max() < m.n_vertices
+    with pytest.raises(DataError, match="limb_009.vts: missing or malformed"):
+        datasets.load_vts("GEN", "limb_009", 10, gen_root)
+    with pytest.raises(DataError, match="not a folder"):
+        datasets.shape_names("GEN", "train", gen_root / "nowhere")
+
+
+def test_batches_are_a_function_of_seed_and_step(gen_root, tmp_path):
+    cfg = C.load(None, TINY)
+    shapes = prepare.prepare(cfg.data, "train", gen_root, tmp_path)
+    a = prepare.sample_batch(shapes, 2, 300, seed=0, step=5)
+    b = prepare.sample_batch(shapes, 2, 300, seed=0, step=5)
+    c = prepare.sample_batch(shapes, 2, 300, seed=0, step=6)
+    assert a["xyz1"].shape == (2, 300, 3) and a["evecs_trans1"].shape == (2, 10, 300)
+    assert all(np.array_equal(a[k], b[k]) for k in a)
+    assert not np.array_equal(a["xyz1"], c["xyz1"])
+    # scaled columns of evecs_trans project the constant like the full basis does
+    s = shapes[0]
+    full = s.evecs_trans @ np.ones(s.xyz.shape[0])
+    np.testing.assert_allclose(full[0], np.sqrt(1.0), rtol=1e-3)  # unit area: φ0 = 1
+    # random-rotation ablation and missing alignment files are one option away
+    rnd = C.load(None, TINY + ['data.alignment="random"'])
+    rotated = prepare.prepare(rnd.data, "train", gen_root, tmp_path)
+    assert not np.allclose(rotated[0].xyz, shapes[0].xyz, atol=1e-3)
+    with pytest.raises(DataError, match="GEN.json: no such alignment file"):
+        prepare.prepare(C.load(None, TINY + ['data.alignment="file"']).data, "train", gen_root)
+
+
+def _leaves_equal(p, q):
+    return all(bool((a == b).all()) for a, b in zip(jax.tree_util.tree_leaves(p),
+                                                     jax.tree_util.tree_leaves(q)))
+
+
+def test_killed_run_resumes_to_the_same_parameters(gen_root, tmp_path):
+    overrides = TINY + ["train.steps=8", "train.checkpoint_every=2", 'name="resume"']
+    cfg = C.load(None, overrides)
+    shapes = prepare.prepare(cfg.data, "train", gen_root, tmp_path / "cache")
+    reference = train.fit(cfg, shapes, tmp_path / "straight", progress=False)
+
+    run = tmp_path / "killed"
+    args = [sys.executable, "-m", "fmapjax.cli", "--cache-dir", str(tmp_path / "cache"),
+            "train", "none.toml", "--run-dir", str(run), "--data-root", str(gen_root)]
+    args += [a for o in overrides + ["train.steps=1000"] for a in ("--set", o)]
+    cfg_file = tmp_path / "none.toml"
+    cfg_file.write_text("")
+    args[args.index("none.toml")] = str(cfg_file)
+    proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 240
+    while time.time() < deadline and not (run / "checkpoints" / "4").exists():
+        time.sleep(0.5)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert (run / "checkpoints").exists(), "the run never checkpointed"
+    resumed = train.fit(cfg, shapes, run, progress=False)  # same config, 8 steps
+    assert int(resumed.step) == 8
+    assert _leaves_equal(resumed.params, reference.params)
+    steps = [json.loads(line)["step"] for line in (run / "log.jsonl").read_text().splitlines()]
+    assert steps == sorted(steps) and steps[-1] == 8 and len(steps) == len(set(steps))
+
+
+def test_train_and_eval_end_to_end(gen_root, tmp_path, capsys):
+    cfg_file = tmp_path / "tiny.toml"
+    cfg_file.write_text('name = "tiny"\n')
+    run = tmp_path / "run"
+    common = ["--cache-dir", str(tmp_path / "cache")]
+    sets = [a for o in TINY + ["train.steps=4", "train.checkpoint_every=2"] for a in ("--set", o)]
+    assert cli.main(common + ["train", str(cfg_file), "--run-dir", str(run),
+                              "--data-root", str(gen_root)] + sets) == 0
+    params, cfg = train.load_params(run)
+    assert cfg.train.steps == 4 and cfg.data.dataset == "GEN"
+    assert cli.main(common + ["eval", str(run), "--data-root", str(gen_root)]) == 0
+    out = json.loads((run / "eval_GEN" / "errors.json").read_text())
+    assert len(out["pairs"]) == 1  # two test shapes: one pair i<j
+    assert 0 < out["pairs"][0]["error"] < 200 and np.isfinite(out["mean_zoomout"])
+    assert (run / "eval_GEN" / "curves.png").stat().st_size > 1000
+    assert "fmapjax + ZoomOut" in (run / "eval_GEN" / "table.md").read_text()
+    assert cli.main(common + ["eval", str(tmp_path / "nope")]) == 2
+    assert "not a training run" in capsys.readouterr().err
