@@ -80,20 +80,125 @@ def to_file_indices(p2p_21, mesh1, mesh2):
     return out
 
 
+def _load_model(checkpoint):
+    """(params, config, label) from a run folder, a pretrained folder, or the default."""
+    from fmapjax import pretrained, train
+
+    if checkpoint is None:
+        return (*pretrained.load(), "the shipped pretrained model")
+    path = Path(checkpoint)
+    if pretrained.available(path):
+        return (*pretrained.load(path), str(path))
+    return (*train.load_params(path), str(path))
+
+
+def _rotation_arg(text):
+    """A rotation given on the command line: a JSON 3×3 matrix, or AXIS:DEGREES."""
+    import json
+
+    import numpy as np
+
+    from fmapjax.align import Alignment
+    from fmapjax.mesh import rotation_matrix
+
+    if ":" in text and text.split(":")[0] in "xyz":
+        axis, deg = text.split(":")
+        return Alignment(rotation_matrix(axis, float(deg)), 1.0, "manual")
+    try:
+        return Alignment.from_json({"rotation": json.loads(text), "confidence": 1.0,
+                                    "method": "manual"}, "--rotation")
+    except (ValueError, TypeError):
+        raise FmapjaxError(f"--rotation {text!r}: give AXIS:DEGREES (e.g. x:-90) or a JSON "
+                           "3×3 matrix") from None
+
+
+def _colour_png(path, mesh1, mesh2, p2p_21):
+    """Write a picture of a colour map on SRC (by position) carried to TGT by the map."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    v1 = mesh1.vertices
+    colour = (v1 - v1.min(0)) / np.ptp(v1, axis=0)
+    fig = plt.figure(figsize=(8, 4), dpi=110)
+    for i, (m, c, title) in enumerate(((mesh1, colour, "source"),
+                                       (mesh2, colour[p2p_21], "target (transferred)"))):
+        ax = fig.add_subplot(1, 2, i + 1, projection="3d")
+        ax.scatter(m.vertices[:, 0], m.vertices[:, 2], m.vertices[:, 1], c=c, s=1.5)
+        ax.set_title(title)
+        ax.set_axis_off()
+        ax.view_init(elev=10, azim=-60)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
 def _match(args) -> int:
+    import numpy as np
+
+    from fmapjax import align
     from fmapjax.mesh import read_mesh
     from fmapjax.pipeline import AxiomaticConfig, match_axiomatic
 
     src, tgt = read_mesh(args.src), read_mesh(args.tgt)
     t0 = time.perf_counter()
-    if args.method != "axiomatic":
-        raise FmapjaxError(f"--method {args.method}: only 'axiomatic' is available")
-    match = match_axiomatic(src, tgt, AxiomaticConfig(), refine=not args.no_zoomout,
-                            cache_dir=args.cache_dir)
+    method = args.method
+    if method == "auto":
+        from fmapjax import pretrained
+
+        method = "learned" if (args.checkpoint or pretrained.available()) else "axiomatic"
+    seconds = {}
+    if method == "axiomatic":
+        match = match_axiomatic(src, tgt, AxiomaticConfig(), refine=args.zoomout,
+                                cache_dir=args.cache_dir)
+        p2p, seconds = match.best, match.seconds
+        shown1, shown2 = src, tgt
+    else:
+        import dataclasses
+
+        from fmapjax.data.prepare import prepare_shape
+        from fmapjax.pipeline import learned_features, match_features
+
+        params, cfg, label = _load_model(args.checkpoint)
+        print(f"model: {label} (trained on {cfg.data.dataset}; inputs centred, unit area for "
+              f"the spectrum, area {cfg.data.net_area} for the network, as in training)")
+        if args.no_align:
+            a_src = a_tgt = align.IDENTITY
+        else:
+            a_src = (_rotation_arg(args.rotation_src) if args.rotation_src
+                     else align.geometric_rotation(src))
+            a_tgt = (_rotation_arg(args.rotation_tgt) if args.rotation_tgt
+                     else align.reference_rotation(tgt, src, a_src, "SRC",
+                                                   cache_dir=args.cache_dir))
+        for name, a in (("SRC", a_src), ("TGT", a_tgt)):
+            print(f"  {name} rotation ({a.method}, confidence {a.confidence:.2f}): "
+                  f"{np.round(a.rotation, 3).tolist()}")
+        seconds["align"] = time.perf_counter() - t0
+        k_zo = cfg.eval.zoomout_k if args.zoomout else None
+        data = dataclasses.replace(cfg.data, k=max(cfg.data.k, k_zo or 0))
+        t1 = time.perf_counter()
+        s1 = prepare_shape("SRC", src, a_src, data, args.cache_dir)
+        s2 = prepare_shape("TGT", tgt, a_tgt, data, args.cache_dir)
+        seconds["spectrum"] = time.perf_counter() - t1
+        t1 = time.perf_counter()
+        f1 = learned_features(cfg.net, params, s1.xyz)
+        f2 = learned_features(cfg.net, params, s2.xyz)
+        _, p2p0, p2p_zo = match_features(f1, s1.evecs_trans, s1.evecs, f2, s2.evecs_trans,
+                                         s2.evecs, cfg.data.k, k_zo, cfg.eval.zoomout_step)
+        seconds["match"] = time.perf_counter() - t1
+        p2p = p2p0 if p2p_zo is None else p2p_zo
+        shown1, shown2 = s1.mesh, s2.mesh
     wall = time.perf_counter() - t0
-    written = _write_map(Path(args.out), to_file_indices(match.best, src, tgt))
-    print(f"matched {tgt.n_vertices} vertices of {args.tgt} to {args.src} in {wall:.2f} s ("
-          + ", ".join(f"{k} {v:.2f} s" for k, v in match.seconds.items()) + ")")
+    prefix = Path(args.out)
+    written = _write_map(prefix, to_file_indices(p2p, src, tgt))
+    if args.png:
+        png = prefix.with_name(prefix.name + ".png")
+        _colour_png(png, shown1, shown2, p2p)
+        written.append(png)
+    print(f"matched {tgt.n_vertices} vertices of {args.tgt} to {args.src} ({method}) in "
+          f"{wall:.2f} s (" + ", ".join(f"{k} {v:.2f} s" for k, v in seconds.items()) + ")")
     for p in written:
         print(f"  wrote {p}")
     return 0
@@ -145,6 +250,11 @@ def _train(args) -> int:
     shapes = prepare.prepare(cfg.data, None, args.data_root, args.cache_dir,
                              _progress("preparing"))
     run_dir = Path(args.run_dir or Path("runs") / cfg.name)
+    if cfg.data.alignment == "file":  # keep the rotations the model was trained with
+        import shutil
+
+        run_dir.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(prepare.alignment_file(cfg.data.dataset), run_dir / "alignments.json")
     print(f"training {cfg.name} on {len(shapes)} {cfg.data.dataset} shapes "
           f"({cfg.data.split}) into {run_dir}")
     state = train.fit(cfg, shapes, run_dir, progress=True)
@@ -243,8 +353,18 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("src", help="source mesh (.off/.obj/.ply): the matched-to shape")
     m.add_argument("tgt", help="target mesh: one output line per vertex")
     m.add_argument("--out", required=True, help="output prefix")
-    m.add_argument("--method", default="axiomatic", choices=["axiomatic"])
-    m.add_argument("--no-zoomout", action="store_true", help="skip ZoomOut refinement")
+    m.add_argument("--method", default="auto", choices=["auto", "learned", "axiomatic"],
+                   help="auto: learned when a checkpoint is given or shipped, else axiomatic")
+    m.add_argument("--checkpoint", default=None,
+                   help="a run folder or pretrained folder (default: the shipped model)")
+    m.add_argument("--zoomout", action=argparse.BooleanOptionalAction, default=True,
+                   help="refine with ZoomOut (default on)")
+    m.add_argument("--no-align", action="store_true",
+                   help="trust the given frames (learned method): no automatic alignment")
+    m.add_argument("--rotation-src", default=None, metavar="R",
+                   help="rotation for SRC instead of the automatic one: AXIS:DEG or JSON 3x3")
+    m.add_argument("--rotation-tgt", default=None, metavar="R", help="likewise for TGT")
+    m.add_argument("--png", action="store_true", help="also write PREFIX.png (colour transfer)")
     m.set_defaults(run=_match)
 
     def data_args(q):
