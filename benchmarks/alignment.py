@@ -33,8 +33,12 @@ from fmapjax import align, mesh as M  # noqa: E402
 from fmapjax.data import datasets as D  # noqa: E402
 
 root = common.data_root()
-REFERENCE = {"FAUST_r": ("FAUST_r", "tr_reg_000"), "SCAPE_a": ("FAUST_r", "tr_reg_000"),
-             "SMAL_r": ("SMAL_r", None)}
+# Each dataset's reference shape and, for a chain, the shape that puts the reference in the
+# common frame: SCAPE_a shapes match best to another SCAPE_a shape, so mesh052 is aligned
+# to FAUST_r's tr_reg_000 first and the others to it. SMAL_r: relative to its first shape.
+REFERENCE = {"FAUST_r": ("FAUST_r", "tr_reg_000", None),
+             "SCAPE_a": ("SCAPE_a", "mesh052", ("FAUST_r", "tr_reg_000")),
+             "SMAL_r": ("SMAL_r", None, None)}
 
 
 def angle(R):
@@ -43,13 +47,17 @@ def angle(R):
 
 for name in args.datasets:
     shapes = D.shape_names(name, root=root)
-    ref_ds, ref_shape = REFERENCE[name]
+    ref_ds, ref_shape, chain = REFERENCE[name]
     ref_shape = ref_shape or shapes[0]
     ref_mesh = D.load_shape(ref_ds, ref_shape, root)
+    humans = name != "SMAL_r"
+    ref_alignment = align.IDENTITY
+    if chain:
+        ref_alignment = align.reference_rotation(ref_mesh, D.load_shape(*chain, root),
+                                                 align.IDENTITY, "/".join(chain))
     meshes = {s: D.load_shape(name, s, root) for s in shapes}
     t0 = time.perf_counter()
-    humans = name != "SMAL_r"
-    auto = {s: align.reference_rotation(m, ref_mesh, align.IDENTITY, f"{ref_ds}/{ref_shape}",
+    auto = {s: align.reference_rotation(m, ref_mesh, ref_alignment, f"{ref_ds}/{ref_shape}",
                                         resolve_facing=humans)
             for s, m in meshes.items()}
     secs = (time.perf_counter() - t0) / len(shapes)
@@ -57,8 +65,11 @@ for name in args.datasets:
     if args.write:
         out = Path(__file__).resolve().parents[1] / "experiments" / "alignments" / f"{name}.json"
         align.save_alignments(out, auto, meta={
-            "method": f"axiomatic map to {ref_ds}/{ref_shape} (taken as the common frame: "
-                      "up +y, facing +z, as stored), then robust Kabsch on matched points",
+            "method": f"axiomatic map to {ref_ds}/{ref_shape}"
+                      + (f" (itself aligned the same way to {'/'.join(chain)})" if chain else "")
+                      + "; FAUST_r/tr_reg_000 as stored is the common frame (up +y, facing +z);"
+                      " robust Kabsch on the matched points"
+                      + ("; facing sign by the toe vote" if humans else ""),
             "command": "python benchmarks/alignment.py --write", "date": time.strftime("%Y-%m-%d"),
             "ground_truth_used": False})
     # measurement (ground truth used only here)
@@ -85,7 +96,7 @@ for name in args.datasets:
         errs = []
         for s in shapes:
             Q = M.random_rotation(rng)
-            a = align.reference_rotation(M.rotate(meshes[s], Q), ref_mesh, align.IDENTITY,
+            a = align.reference_rotation(M.rotate(meshes[s], Q), ref_mesh, ref_alignment,
                                          resolve_facing=humans)
             errs.append(angle(a.rotation @ Q @ auto[s].rotation.T))
         errs = np.array(errs)

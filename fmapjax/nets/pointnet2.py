@@ -5,7 +5,7 @@ layers, four feature-propagation (FP) layers, two residual 128→128 blocks, 128
 per point. Radii are absolute: the defaults expect shapes of height ≈ 1 (FAUST_r as
 stored; the loaders scale other data to it).
 
-Sampling and grouping are pure JAX with static shapes (`lax` loops, `top_k`), written for
+Sampling and grouping are pure JAX with static shapes (`lax` loops, scatters), written for
 one cloud and `vmap`ped over the batch; the MLPs see (batch, ..., channels) arrays.
 """
 
@@ -51,14 +51,18 @@ def ball_query(xyz: jax.Array, centres: jax.Array, radius: float, nsample: int,
     centre_idx (s,): where each centre lies in xyz (FPS output). It is always a hit, as in
     exact arithmetic; float32 |a|² + |b|² − 2a·b can put it a hair outside a tiny radius.
     """
-    n = xyz.shape[0]
+    n, s = xyz.shape[0], centres.shape[0]
     inside = square_distances(centres, xyz) <= radius ** 2
     if centre_idx is not None:
-        inside = inside.at[jnp.arange(centres.shape[0]), centre_idx].set(True)
-    key = jnp.where(inside, jnp.arange(n)[None, :], n)
-    first = -jax.lax.top_k(-key, min(nsample, n))[0]  # smallest keys, ascending
-    if nsample > n:
-        first = jnp.concatenate([first, jnp.full((first.shape[0], nsample - n), n)], 1)
+        inside = inside.at[jnp.arange(s), centre_idx].set(True)
+    # The j-th hit of a row (in index order) is where the running count of hits reaches
+    # j + 1: scatter each hit's index into that slot (slot nsample collects the rest and is
+    # dropped). Several times faster on CPU than a top_k over the masked indices.
+    count = jnp.cumsum(inside, axis=1, dtype=jnp.int32)
+    slot = jnp.where(inside & (count <= nsample), count - 1, nsample)
+    rows = jnp.broadcast_to(jnp.arange(s)[:, None], (s, n))
+    cols = jnp.broadcast_to(jnp.arange(n, dtype=jnp.int32)[None, :], (s, n))
+    first = jnp.full((s, nsample + 1), n, jnp.int32).at[rows, slot].set(cols)[:, :nsample]
     return jnp.where(first == n, first[:, :1], first)
 
 
