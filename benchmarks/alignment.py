@@ -23,6 +23,11 @@ ap = argparse.ArgumentParser()
 ap.add_argument("--datasets", nargs="+", default=["FAUST_r", "SCAPE_a", "SMAL_r"])
 ap.add_argument("--write", action="store_true")
 ap.add_argument("--rotated", action="store_true", help="also align randomly rotated copies")
+ap.add_argument("--consensus", type=int, default=0, metavar="K",
+                help="second pass: each shape against K other shapes aligned by the first pass "
+                     "(and the reference), combined by rotation consensus")
+ap.add_argument("--from-file", action="store_true",
+                help="take the first pass from experiments/alignments/NAME.json")
 args = ap.parse_args()
 common.pin_threads(2)
 warnings.simplefilter("ignore")
@@ -56,21 +61,33 @@ for name in args.datasets:
         ref_alignment = align.reference_rotation(ref_mesh, D.load_shape(*chain, root),
                                                  align.IDENTITY, "/".join(chain))
     meshes = {s: D.load_shape(name, s, root) for s in shapes}
+    out = Path(__file__).resolve().parents[1] / "experiments" / "alignments" / f"{name}.json"
     t0 = time.perf_counter()
-    auto = {s: align.reference_rotation(m, ref_mesh, ref_alignment, f"{ref_ds}/{ref_shape}",
-                                        resolve_facing=humans)
-            for s, m in meshes.items()}
+    if args.from_file:
+        auto = align.load_alignments(out)
+    else:
+        auto = {s: align.reference_rotation(m, ref_mesh, ref_alignment, f"{ref_ds}/{ref_shape}",
+                                            resolve_facing=humans)
+                for s, m in meshes.items()}
+    if args.consensus:
+        first = dict(auto)
+        picks = [shapes[int(i)] for i in np.linspace(0, len(shapes) - 1, args.consensus + 1)]
+        for s, m in meshes.items():
+            refs = [(f"{ref_ds}/{ref_shape}", ref_mesh, ref_alignment)]
+            refs += [(p, meshes[p], first[p]) for p in picks if p != s][: args.consensus]
+            auto[s] = align.consensus_rotation(m, refs, resolve_facing=humans)
     secs = (time.perf_counter() - t0) / len(shapes)
     geo = {s: align.geometric_rotation(m) for s, m in meshes.items()}
     if args.write:
-        out = Path(__file__).resolve().parents[1] / "experiments" / "alignments" / f"{name}.json"
         align.save_alignments(out, auto, meta={
             "method": f"axiomatic map to {ref_ds}/{ref_shape}"
                       + (f" (itself aligned the same way to {'/'.join(chain)})" if chain else "")
                       + "; FAUST_r/tr_reg_000 as stored is the common frame (up +y, facing +z);"
                       " robust Kabsch on the matched points"
-                      + ("; facing sign by the toe vote" if humans else ""),
-            "command": "python benchmarks/alignment.py --write", "date": time.strftime("%Y-%m-%d"),
+                      + ("; facing sign by the toe vote" if humans else "")
+                      + (f"; second pass: consensus over {args.consensus} other shapes aligned "
+                         "by the first pass and the reference" if args.consensus else ""),
+            "command": " ".join(["python benchmarks/alignment.py"] + sys.argv[1:]), "date": time.strftime("%Y-%m-%d"),
             "ground_truth_used": False})
     # measurement (ground truth used only here)
     ds_ref = ref_shape if ref_ds == name else shapes[0]

@@ -167,17 +167,17 @@ def robust_kabsch(src: np.ndarray, dst: np.ndarray, keep: float = 0.5, iteration
 
 def reference_rotation(mesh: Mesh, reference: Mesh, reference_alignment: Alignment = IDENTITY,
                        name: str = "reference", cache_dir=None,
-                       resolve_facing: bool = True) -> Alignment:
+                       resolve_facing: bool = True, config=None) -> Alignment:
     """Rotation putting `mesh` in the frame of `reference` (itself put in the common frame
     by `reference_alignment`), from an axiomatic point map between the two.
 
     resolve_facing: settle the facing sign with `toe_offset` (for humans; turn off for
     other classes). Confidence: the share of matched points within 10% of the shape's size
-    after the fit."""
-    from fmapjax.pipeline import match_axiomatic
+    after the fit. `config`: the `AxiomaticConfig` of the map (default settings)."""
+    from fmapjax.pipeline import AxiomaticConfig, match_axiomatic
 
     ref = apply(reference, reference_alignment)
-    match = match_axiomatic(ref, mesh, cache_dir=cache_dir)
+    match = match_axiomatic(ref, mesh, config or AxiomaticConfig(), cache_dir=cache_dir)
     p2p = match.best  # mesh's vertex i ↔ ref's vertex p2p[i]
     R, inlier_share = robust_kabsch(mesh.vertices, ref.vertices[p2p])
     method = f"reference:{name}"
@@ -190,6 +190,35 @@ def reference_rotation(mesh: Mesh, reference: Mesh, reference_alignment: Alignme
             R = np.diag([-1.0, 1.0, -1.0]) @ R
             method += "+toe-flip"
     return Alignment(R, inlier_share, method)
+
+
+def rotation_angle(R: np.ndarray) -> float:
+    """Angle in degrees of a rotation matrix."""
+    return float(np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1.0, 1.0))))
+
+
+def consensus(candidates: list[np.ndarray], tolerance: float = 20.0) -> tuple[np.ndarray, float]:
+    """Robust average of rotation estimates: the medoid (least summed angle to the others),
+    then the chordal mean of the candidates within `tolerance` degrees of it. Returns
+    (rotation, share of candidates that agreed)."""
+    R = np.stack(candidates)
+    dist = np.array([[rotation_angle(a @ b.T) for b in R] for a in R])
+    medoid = R[dist.sum(1).argmin()]
+    agree = np.array([rotation_angle(r @ medoid.T) <= tolerance for r in R])
+    u, _, vt = np.linalg.svd(R[agree].sum(0))
+    return u @ np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))]) @ vt, float(agree.mean())
+
+
+def consensus_rotation(mesh: Mesh, references: list[tuple[str, Mesh, Alignment]],
+                       cache_dir=None, resolve_facing: bool = True, config=None) -> Alignment:
+    """`reference_rotation` against several aligned references, combined by `consensus`:
+    a failed map to one reference (a left–right flip, a bad pose) is outvoted. Confidence:
+    the share of references that agree within 20°."""
+    found = [reference_rotation(mesh, ref, a, name, cache_dir, resolve_facing, config)
+             for name, ref, a in references]
+    R, agreement = consensus([f.rotation for f in found])
+    names = ",".join(name for name, _, _ in references)
+    return Alignment(R, agreement, f"consensus:{names}")
 
 
 # --------------------------------------------------------------------------------------

@@ -96,8 +96,6 @@ def _rotation_arg(text):
     """A rotation given on the command line: a JSON 3×3 matrix, or AXIS:DEGREES."""
     import json
 
-    import numpy as np
-
     from fmapjax.align import Alignment
     from fmapjax.mesh import rotation_matrix
 

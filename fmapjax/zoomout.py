@@ -11,7 +11,6 @@ from __future__ import annotations
 import functools
 
 import jax
-import jax.numpy as jnp
 
 from fmapjax.errors import InputError
 from fmapjax.fmap import default_chunk, from_p2p, nn_query

@@ -74,7 +74,6 @@ def test_p2p_matches_kdtree(rng):
     with jax.enable_x64(True):
         x = rng.normal(size=(3000, 30))
         y = rng.normal(size=(2500, 30))
-        C = jnp.eye(30)
         ours = np.asarray(fmap.nn_query(jnp.asarray(x), jnp.asarray(y), chunk=512))
     np.testing.assert_array_equal(ours, cKDTree(x).query(y)[1])
     # float32, the default: same neighbour except near-ties

@@ -14,8 +14,9 @@ SMALL = P.PointNet2Config(npoint=(128, 64, 16, 8), nsample=(16, 16, 16, 8),
 
 
 def fps_reference(xyz, npoint, start=0):
+    """Plain NumPy FPS in the input's precision (float32, as the network runs)."""
     idx = [start]
-    dist = np.full(len(xyz), np.inf)
+    dist = np.full(len(xyz), np.inf, xyz.dtype)
     for _ in range(npoint - 1):
         dist = np.minimum(dist, ((xyz - xyz[idx[-1]]) ** 2).sum(1))
         idx.append(int(np.argmax(dist)))
@@ -32,21 +33,21 @@ def ball_reference(xyz, centres, radius, nsample):
 
 
 @pytest.mark.parametrize("dupes", [False, True])
-def test_fps_and_ball_query_match_numpy(rng, dupes):
-    xyz = rng.random((300, 3)).astype(np.float32)
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_fps_and_ball_query_match_numpy(seed, dupes):
+    xyz = np.random.default_rng(seed).random((300, 3)).astype(np.float32)
     if dupes:
         xyz[100:150] = xyz[:50]  # duplicate points
     idx = np.asarray(P.farthest_point_sampling(jnp.asarray(xyz), 40, 3))
-    np.testing.assert_array_equal(idx, fps_reference(xyz.astype(np.float64), 40, 3))
+    np.testing.assert_array_equal(idx, fps_reference(xyz, 40, 3))
     centres = xyz[idx]
     for radius in (0.2, 1e-4):  # 1e-4 captures only the centre itself (and its duplicates)
-        ours = np.asarray(P.ball_query(jnp.asarray(xyz), jnp.asarray(centres), radius, 16,
-                                       jnp.asarray(idx)))
+        ours = np.asarray(P.ball_query(jnp.asarray(xyz), jnp.asarray(centres), radius, 16))
         np.testing.assert_array_equal(ours, ball_reference(xyz, centres, radius, 16))
     # batched under vmap
     both = np.stack([xyz, xyz[::-1].copy()])
     bidx = np.asarray(jax.vmap(P.farthest_point_sampling, in_axes=(0, None, None))(jnp.asarray(both), 20, 0))
-    np.testing.assert_array_equal(bidx[1], fps_reference(both[1].astype(np.float64), 20))
+    np.testing.assert_array_equal(bidx[1], fps_reference(both[1], 20))
 
 
 @pytest.fixture(scope="module")

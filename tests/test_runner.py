@@ -1,7 +1,6 @@
 """Config, datasets, batching, training loop, checkpoints and resume, evaluation, on small
 generated datasets."""
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -135,3 +134,32 @@ def test_train_and_eval_end_to_end(gen_root, tmp_path, capsys):
     assert "fmapjax + ZoomOut" in (run / "eval_GEN" / "table.md").read_text()
     assert cli.main(common + ["eval", str(tmp_path / "nope")]) == 2
     assert "not a training run" in capsys.readouterr().err
+
+
+def test_match_cli_contract_learned_and_axiomatic(gen_root, tmp_path, capsys):
+    run = tmp_path / "run"
+    sets = [a for o in TINY + ["train.steps=2", "train.checkpoint_every=2"] for a in ("--set", o)]
+    cfg_file = tmp_path / "tiny.toml"
+    cfg_file.write_text('name = "tiny"\n')
+    common = ["--cache-dir", str(tmp_path / "cache")]
+    assert cli.main(common + ["train", str(cfg_file), "--run-dir", str(run), "--data-root",
+                              str(gen_root)] + sets) == 0
+    src = gen_root / "GEN" / "off" / "limb_000.off"
+    tgt = gen_root / "GEN" / "off" / "limb_001.off"
+    from fmapjax.mesh import read_mesh
+
+    n_src, n_tgt = read_mesh(src).n_vertices, read_mesh(tgt).n_vertices
+    for method, extra in (("learned", ["--checkpoint", str(run), "--png"]), ("axiomatic", [])):
+        prefix = tmp_path / method / "out"
+        assert cli.main(common + ["match", str(src), str(tgt), "--out", str(prefix),
+                                  "--method", method] + extra) == 0
+        one_based = np.loadtxt(f"{prefix}.txt", dtype=int)
+        zero_based = np.load(f"{prefix}.npy")
+        assert one_based.shape == (n_tgt,) and np.array_equal(one_based, zero_based + 1)
+        assert one_based.min() >= 1 and one_based.max() <= n_src
+    printed = capsys.readouterr().out
+    assert "SRC rotation" in printed and "TGT rotation" in printed
+    assert (tmp_path / "learned" / "out.png").stat().st_size > 1000
+    assert cli.main(common + ["match", str(tmp_path / "missing.off"), str(tgt), "--out",
+                              str(tmp_path / "x")]) == 2
+    assert "missing.off: no such file" in capsys.readouterr().err

@@ -39,22 +39,18 @@ def farthest_point_sampling(xyz: jax.Array, npoint: int, start: int | jax.Array 
 
 
 def square_distances(a: jax.Array, b: jax.Array) -> jax.Array:
-    """(m, n) |a_i − b_j|² as |a|² + |b|² − 2 a·b (the reference code's form)."""
-    return (a * a).sum(1)[:, None] + (b * b).sum(1)[None, :] - 2.0 * a @ b.T
+    """(m, n) |a_i − b_j|², from coordinate differences: XLA fuses it into one pass, and
+    unlike the reference code's |a|² + |b|² − 2 a·b it is exact for coincident points
+    (duplicates, tiny radii) in float32."""
+    return ((a[:, None, :] - b[None, :, :]) ** 2).sum(-1)
 
 
-def ball_query(xyz: jax.Array, centres: jax.Array, radius: float, nsample: int,
-               centre_idx: jax.Array | None = None):
+def ball_query(xyz: jax.Array, centres: jax.Array, radius: float, nsample: int):
     """(s, nsample) indices: for each centre (s, 3) the first `nsample` points of xyz (n, 3)
-    in index order within `radius`, padded with the first hit.
-
-    centre_idx (s,): where each centre lies in xyz (FPS output). It is always a hit, as in
-    exact arithmetic; float32 |a|² + |b|² − 2a·b can put it a hair outside a tiny radius.
-    """
+    in index order within `radius`, padded with the first hit. A centre drawn from xyz
+    always finds itself (distances are exact at zero)."""
     n, s = xyz.shape[0], centres.shape[0]
     inside = square_distances(centres, xyz) <= radius ** 2
-    if centre_idx is not None:
-        inside = inside.at[jnp.arange(s), centre_idx].set(True)
     # The j-th hit of a row (in index order) is where the running count of hits reaches
     # j + 1: scatter each hit's index into that slot (slot nsample collects the rest and is
     # dropped). Several times faster on CPU than a top_k over the masked indices.
@@ -151,8 +147,8 @@ class PointNet2(nn.Module):
             fps = jax.vmap(farthest_point_sampling, in_axes=(0, None, 0))(
                 pts, cfg.npoint[li], start)
             centres = jnp.take_along_axis(pts, fps[..., None], axis=1)  # (B, s, 3)
-            group = jax.vmap(ball_query, in_axes=(0, 0, None, None, 0))(
-                pts, centres, cfg.radius[li], cfg.nsample[li], fps)  # (B, s, ns)
+            group = jax.vmap(ball_query, in_axes=(0, 0, None, None))(
+                pts, centres, cfg.radius[li], cfg.nsample[li])  # (B, s, ns)
             gather = jax.vmap(lambda a, i: a[i])
             grouped = gather(pts, group) - centres[:, :, None, :]  # relative xyz
             if feats is not None:
