@@ -8,7 +8,7 @@ E1 + E2 + 0.001 E3, backward, Adam, on the peer's synthetic inputs (noisy ellips
 height 1.7, a random orthonormal basis scaled by sqrt(N), eigenvalues in [0, 0.5]).
 Reports compile time, peak RSS, and last the line `median_step_s=X.XXX` (ours). The peer
 (`../shared/peers/torch_pointnet2_fmap_step.py`, torch==2.13.0 CPU in its own venv) runs
-after ours in a separate process, never at the same time.
+first, in a separate process, never at the same time as ours.
 """
 import argparse
 import os
@@ -32,6 +32,20 @@ ap.add_argument("--torch-python",
 ap.add_argument("--no-peer", action="store_true")
 args = ap.parse_args()
 common.pin_threads(args.threads)
+
+# The peer runs first, before this process imports JAX or allocates: Linux carries a
+# parent's resident size into a child's ru_maxrss at fork + exec, which would inflate it.
+theirs = None
+if not args.no_peer:
+    peer = Path(__file__).resolve().parents[2] / "shared" / "peers" / "torch_pointnet2_fmap_step.py"
+    cmd = [args.torch_python, str(peer), "--points", str(args.points), "--pairs",
+           str(args.pairs), "--k", str(args.k), "--steps", str(args.steps), "--threads",
+           str(args.threads)]
+    out = subprocess.run(cmd, capture_output=True, text=True, env=os.environ.copy())
+    print("torch peer:", out.stdout.strip().splitlines()[-4:] if out.returncode == 0
+          else out.stderr[-2000:])
+    if out.returncode == 0:
+        theirs = float(out.stdout.strip().splitlines()[-1].split("=")[1])
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
@@ -89,13 +103,6 @@ rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 print(f"fmapjax: jax {jax.__version__}, compile_s={compile_s:.1f}, peak_rss_mb={rss:.0f}, "
       f"threads={args.threads}, {common.machine()}")
 
-if not args.no_peer:
-    peer = Path(__file__).resolve().parents[2] / "shared" / "peers" / "torch_pointnet2_fmap_step.py"
-    cmd = [args.torch_python, str(peer), "--points", str(N), "--pairs", str(B), "--k", str(k),
-           "--steps", str(args.steps), "--threads", str(args.threads)]
-    out = subprocess.run(cmd, capture_output=True, text=True, env=os.environ.copy())
-    print(out.stdout.strip().splitlines()[-4:] if out.returncode == 0 else out.stderr[-2000:])
-    if out.returncode == 0:
-        theirs = float(out.stdout.strip().splitlines()[-1].split("=")[1])
-        print(f"torch_median_step_s={theirs:.3f} ratio_ours_over_torch={ours / theirs:.2f}")
+if theirs is not None:
+    print(f"torch_median_step_s={theirs:.3f} ratio_ours_over_torch={ours / theirs:.2f}")
 print(f"median_step_s={ours:.3f}")
