@@ -124,7 +124,9 @@ def _colour_png(path, mesh1, mesh2, p2p_21):
     for i, (m, c, title) in enumerate(((mesh1, colour, "source"),
                                        (mesh2, colour[p2p_21], "target (transferred)"))):
         ax = fig.add_subplot(1, 2, i + 1, projection="3d")
-        ax.scatter(m.vertices[:, 0], m.vertices[:, 2], m.vertices[:, 1], c=c, s=1.5)
+        xyz = m.vertices[:, [0, 2, 1]]  # up (+y) drawn vertically
+        ax.scatter(xyz[:, 0], xyz[:, 1], xyz[:, 2], c=c, s=1.5)
+        ax.set_box_aspect(np.ptp(xyz, axis=0))
         ax.set_title(title)
         ax.set_axis_off()
         ax.view_init(elev=10, azim=-60)
