@@ -281,6 +281,8 @@ def _eval(args) -> int:
            for s in shapes}
     feats = {s.name: pipeline.learned_features(cfg.net, params, s.xyz)
              for s in _progress("features")(shapes)}
+    dists = {s.name: geodesics.distance_matrix(s.mesh, cache_dir=args.cache_dir)
+             for s in _progress("geodesics")(shapes[:-1])}  # shape 1 of some pair
     out = Path(args.out or Path(args.checkpoint) / f"eval_{dataset}")
     out.mkdir(parents=True, exist_ok=True)
     rows, all_before, all_after = [], [], []
@@ -291,7 +293,7 @@ def _eval(args) -> int:
         _, p2p, p2p_zo = pipeline.match_features(
             feats[s1.name], s1.evecs_trans, s1.evecs, feats[s2.name], s2.evecs_trans,
             s2.evecs, cfg.data.k, cfg.eval.zoomout_k, cfg.eval.zoomout_step)
-        dist1 = geodesics.distance_matrix(s1.mesh, cache_dir=args.cache_dir)
+        dist1 = dists[s1.name]
         e0 = evaluate.geodesic_errors(p2p, vts[s1.name], vts[s2.name], dist1, 1.0)
         e1 = evaluate.geodesic_errors(p2p_zo, vts[s1.name], vts[s2.name], dist1, 1.0)
         all_before.append(e0)
@@ -321,10 +323,9 @@ def _align(args) -> int:
     from fmapjax.mesh import read_mesh
 
     reference = read_mesh(args.reference)
-    ref_alignment = align.IDENTITY
     results = {}
     for path in args.meshes:
-        a = align.reference_rotation(read_mesh(path), reference, ref_alignment,
+        a = align.reference_rotation(read_mesh(path), reference, align.IDENTITY,
                                      Path(args.reference).name, args.cache_dir)
         results[Path(path).stem] = a
         print(f"{path}: confidence {a.confidence:.2f}, rotation {a.rotation.round(3).tolist()}")
