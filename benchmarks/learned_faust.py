@@ -50,11 +50,11 @@ def prepared(alignments):
 
 def score(shapes, p):
     errs = []
-    feats = {n: pipeline.learned_features(cfg.net, p, s.xyz) for n, s in shapes.items()}
+    feats = {n: pipeline.learned_features(cfg.net, p, s.xyz, cfg.eval.orders) for n, s in shapes.items()}
     for i, j in pairs:
         a, b = shapes[f"tr_reg_{i:03d}"], shapes[f"tr_reg_{j:03d}"]
-        _, p2p, _ = pipeline.match_features(feats[a.name], a.evecs_trans, a.evecs,
-                                            feats[b.name], b.evecs_trans, b.evecs, cfg.data.k)
+        _, p2p, _ = pipeline.match_features(feats[a.name], a, feats[b.name], b, cfg.data.k,
+                                            cfg.eval.mask, cfg.eval.alpha)
         d = geodesics.distance_matrix(a.mesh)
         errs.append(evaluate.geodesic_errors(p2p, vts[a.name], vts[b.name], d, 1.0).mean())
     return np.array(errs)

@@ -183,10 +183,10 @@ def _match(args) -> int:
         s2 = prepare_shape("TGT", tgt, a_tgt, data, args.cache_dir)
         seconds["spectrum"] = time.perf_counter() - t1
         t1 = time.perf_counter()
-        f1 = learned_features(cfg.net, params, s1.xyz)
-        f2 = learned_features(cfg.net, params, s2.xyz)
-        _, p2p0, p2p_zo = match_features(f1, s1.evecs_trans, s1.evecs, f2, s2.evecs_trans,
-                                         s2.evecs, cfg.data.k, k_zo, cfg.eval.zoomout_step)
+        f1 = learned_features(cfg.net, params, s1.xyz, cfg.eval.orders)
+        f2 = learned_features(cfg.net, params, s2.xyz, cfg.eval.orders)
+        _, p2p0, p2p_zo = match_features(f1, s1, f2, s2, cfg.data.k, cfg.eval.mask,
+                                         cfg.eval.alpha, k_zo, cfg.eval.zoomout_step)
         seconds["match"] = time.perf_counter() - t1
         p2p = p2p0 if p2p_zo is None else p2p_zo
         shown1, shown2 = s1.mesh, s2.mesh
@@ -279,7 +279,7 @@ def _eval(args) -> int:
                              _progress("preparing"))
     vts = {s.name: datasets.load_vts(dataset, s.name, s.mesh.n_vertices, args.data_root)
            for s in shapes}
-    feats = {s.name: pipeline.learned_features(cfg.net, params, s.xyz)
+    feats = {s.name: pipeline.learned_features(cfg.net, params, s.xyz, cfg.eval.orders)
              for s in _progress("features")(shapes)}
     dists = {s.name: geodesics.distance_matrix(s.mesh, cache_dir=args.cache_dir)
              for s in _progress("geodesics")(shapes[:-1])}  # shape 1 of some pair
@@ -291,8 +291,8 @@ def _eval(args) -> int:
 
     for s1, s2 in tqdm(pairs, desc="pairs", unit="pair"):
         _, p2p, p2p_zo = pipeline.match_features(
-            feats[s1.name], s1.evecs_trans, s1.evecs, feats[s2.name], s2.evecs_trans,
-            s2.evecs, cfg.data.k, cfg.eval.zoomout_k, cfg.eval.zoomout_step)
+            feats[s1.name], s1, feats[s2.name], s2, cfg.data.k, cfg.eval.mask, cfg.eval.alpha,
+            cfg.eval.zoomout_k, cfg.eval.zoomout_step)
         dist1 = dists[s1.name]
         e0 = evaluate.geodesic_errors(p2p, vts[s1.name], vts[s2.name], dist1, 1.0)
         e1 = evaluate.geodesic_errors(p2p_zo, vts[s1.name], vts[s2.name], dist1, 1.0)

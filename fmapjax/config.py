@@ -52,8 +52,14 @@ class OptimConfig:
 
 @dataclasses.dataclass(frozen=True)
 class EvalConfig:
-    """ZoomOut settings for evaluation and matching."""
+    """Inference settings for evaluation and matching: features averaged over `orders`
+    random vertex orders (`pipeline.learned_features`); the fmap solved with penalty `mask`
+    ('resolvent', 'laplacian' or 'none' = the training lstsq) of relative weight `alpha`
+    (`pipeline.match_features`); ZoomOut from k to `zoomout_k` in steps of `zoomout_step`."""
 
+    orders: int = 4
+    mask: str = "resolvent"
+    alpha: float = 1.0
     zoomout_k: int = 110
     zoomout_step: int = 5
 

@@ -12,6 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from fmapjax import descriptors, fmap, zoomout
+from fmapjax.errors import InputError
 from fmapjax.mesh import Mesh, normalise
 from fmapjax.spectral import Spectrum, cached_eigenpairs
 
@@ -150,20 +151,53 @@ def match_axiomatic(mesh1: Mesh, mesh2: Mesh, config: AxiomaticConfig = Axiomati
 # Learned pipeline
 
 
-def learned_features(net_config, params, xyz: np.ndarray) -> jnp.ndarray:
-    """(n, d) features of a prepared shape's network input xyz (n, 3)."""
+def learned_features(net_config, params, xyz: np.ndarray, orders: int = 4,
+                     seed: int = 0) -> jnp.ndarray:
+    """(n, d) features of a prepared shape's network input xyz (n, 3), row i for vertex i:
+    the mean over `orders` seeded random vertex orders.
+
+    Why random orders: the ball query keeps the first `nsample` points of each ball in index
+    order. Training sees randomly sampled, hence randomly ordered, points, while a mesh's
+    own vertex order is spatially coherent, so fed as stored the network sees lopsided
+    neighbourhoods. On FAUST_r (docs/RESULTS.md) the CPU model scored 28.2 fed as stored,
+    21.0 with one random order and 19.2 with the mean of four.
+    """
     from fmapjax.train import features
 
-    return features(net_config, params, jnp.asarray(xyz, jnp.float32))
+    if orders < 1:
+        raise InputError(f"orders must be >= 1, got {orders}")
+    xyz = np.asarray(xyz, np.float32)
+    total = 0.0
+    for r in range(orders):
+        perm = np.random.default_rng([seed, r]).permutation(len(xyz))
+        inverse = np.argsort(perm)  # vertex i sits at position inverse[i] of the permuted input
+        total = total + features(net_config, params, jnp.asarray(xyz[perm]))[inverse]
+    return total / orders
 
 
-def match_features(feats1, evecs_trans1, evecs1, feats2, evecs_trans2, evecs2, k: int,
-                   zoomout_k: int | None = None, zoomout_step: int = 5):
+def match_features(feats1, spec1, feats2, spec2, k: int, mask: str = "resolvent",
+                   alpha: float = 1.0, zoomout_k: int | None = None, zoomout_step: int = 5):
     """(C12, p2p_21, p2p_21 after ZoomOut or None) from per-vertex features (n, d) of two
-    shapes and their bases (evecs_trans (≥k, n), evecs (n, ≥k or ≥zoomout_k))."""
+    shapes and their spectra `spec1`, `spec2` (a `Spectrum` or a prepared `Shape`: evals
+    (≥k,), evecs (n, ≥k, or ≥zoomout_k for ZoomOut), evecs_trans (same, n)).
+
+    C12 = argmin ‖C A − B‖² + α' Σ mask ∘ C², with `mask` 'resolvent', 'laplacian' or
+    'none' (plain lstsq, as in training) and α' = alpha ‖A‖² / k, so `alpha` does not depend
+    on the features' scale. The penalty matters: on FAUST_r (docs/RESULTS.md) the CPU model
+    scored 19.2 with lstsq and 5.3 with the resolvent mask at alpha = 1.
+    """
+    evecs_trans1, evecs1, evals1 = spec1.evecs_trans, spec1.evecs, spec1.evals
+    evecs_trans2, evecs2, evals2 = spec2.evecs_trans, spec2.evecs, spec2.evals
     A = fmap.project(jnp.asarray(evecs_trans1), feats1, k)
     B = fmap.project(jnp.asarray(evecs_trans2), feats2, k)
-    C12 = fmap.solve(A, B)
+    if mask == "none":
+        C12 = fmap.solve(A, B)
+    else:
+        ev1, ev2 = jnp.asarray(evals1[:k]), jnp.asarray(evals2[:k])
+        masks = {"resolvent": fmap.resolvent_mask, "laplacian": fmap.laplacian_mask}
+        if mask not in masks:
+            raise InputError(f"mask={mask!r}: use 'resolvent', 'laplacian' or 'none'")
+        C12 = fmap.solve_regularised(A, B, masks[mask](ev1, ev2), alpha * (A ** 2).sum() / k)
     e1, e2 = jnp.asarray(evecs1), jnp.asarray(evecs2)
     p2p = np.asarray(fmap.to_p2p(C12, e1, e2))
     p2p_zo = None

@@ -9,6 +9,7 @@ A batch is a dict of arrays, B pairs of N sampled points each:
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import Any, Callable
 
 import jax
@@ -66,8 +67,10 @@ def make_train_step(net: PointNet2Config, weights: losses.LossWeights, tx) -> Ca
     return step
 
 
+@functools.partial(jax.jit, static_argnums=0)
 def features(config: PointNet2Config, params, xyz: jax.Array) -> jax.Array:
-    """Per-point features (n, d) of one shape's points xyz (n, 3)."""
+    """Per-point features (n, d) of one shape's points xyz (n, 3), in the given order
+    (the ball query depends on it: see `pipeline.learned_features`)."""
     return PointNet2(config).apply(params, xyz[None])[0]
 
 

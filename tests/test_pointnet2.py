@@ -5,6 +5,7 @@ import optax
 import pytest
 
 from fmapjax import fmap, evaluate, geodesics, losses, mesh as M, train
+from fmapjax.errors import InputError
 from fmapjax.nets import pointnet2 as P
 from fmapjax.spectral import eigenpairs
 
@@ -141,3 +142,55 @@ def test_overfitting_a_pair_improves_the_map(limb_pair, limb_batch):
     untrained = learned_error(SMALL, start.params, s1, s2, gt, 20)
     trained = learned_error(SMALL, state.params, s1, s2, gt, 20)
     assert trained < 0.6 * untrained, (untrained, trained)
+
+
+def _varying_gap(a, b):
+    """‖a − b‖ relative to the spatially varying part of b (constant offsets removed)."""
+    a, b = a - a.mean(0), b - b.mean(0)
+    return float(np.linalg.norm(a - b) / np.linalg.norm(b))
+
+
+def test_inference_features_follow_the_input_order_and_do_not_depend_on_it(limb_pair):
+    # The ball query keeps the first points of each ball in index order, so the plain
+    # network's features depend on the vertex order; averaging over random orders (what
+    # `learned_features` does) must give nearly the same rows however the input is ordered.
+    from fmapjax import pipeline
+
+    xyz = limb_pair[0].mesh.vertices.astype(np.float32)
+    params = P.PointNet2(SMALL).init(jax.random.PRNGKey(0), jnp.asarray(xyz[None]))
+    q = np.random.default_rng(5).permutation(len(xyz))
+    plain = np.asarray(train.features(SMALL, params, jnp.asarray(xyz)))
+    plain_q = np.asarray(train.features(SMALL, params, jnp.asarray(xyz[q])))
+    mean = np.asarray(pipeline.learned_features(SMALL, params, xyz, orders=8, seed=2))
+    mean_q = np.asarray(pipeline.learned_features(SMALL, params, xyz[q], orders=8, seed=1))
+    assert _varying_gap(plain_q, plain[q]) > 0.6  # order matters to the network itself
+    assert _varying_gap(mean_q, mean[q]) < 0.45  # rows follow the input; order averaged out
+    with pytest.raises(InputError, match="orders"):
+        pipeline.learned_features(SMALL, params, xyz, orders=0)
+
+
+def test_regularised_inference_solve_beats_lstsq_and_checks_its_mask(limb_pair):
+    # Untrained features are nearly constant (a small varying part), so plain lstsq maps are
+    # poor; the resolvent penalty of `match_features`'s default keeps C near-diagonal.
+    from fmapjax import pipeline
+
+    s1, s2, gt = limb_pair
+    m1, m2 = M.normalise(s1.mesh), M.normalise(s2.mesh)
+    sp1, sp2 = eigenpairs(m1, 20), eigenpairs(m2, 20)
+    params = P.PointNet2(SMALL).init(jax.random.PRNGKey(0), jnp.zeros((1, 512, 3)))
+    f1 = pipeline.learned_features(SMALL, params, s1.mesh.vertices, orders=2)
+    f2 = pipeline.learned_features(SMALL, params, s2.mesh.vertices, orders=2)
+    d1 = geodesics.distances(m1, np.unique(gt)).astype(np.float32)
+    full = np.zeros((m1.n_vertices,) * 2, np.float32)
+    full[np.unique(gt)] = d1
+    err = {}
+    for mask in ("none", "resolvent"):
+        C12, p2p, _ = pipeline.match_features(f1, sp1, f2, sp2, 20, mask, 1.0)
+        err[mask] = evaluate.geodesic_errors(p2p, gt, np.arange(m2.n_vertices), full, 1.0).mean()
+    A = fmap.project(jnp.asarray(sp1.evecs_trans, jnp.float32), f1, 20)
+    B = fmap.project(jnp.asarray(sp2.evecs_trans, jnp.float32), f2, 20)
+    np.testing.assert_allclose(pipeline.match_features(f1, sp1, f2, sp2, 20, "none")[0],
+                               fmap.solve(A, B), rtol=1e-4, atol=1e-4)
+    assert err["resolvent"] < 0.4 * err["none"], err
+    with pytest.raises(InputError, match="mask='cotan'"):
+        pipeline.match_features(f1, sp1, f2, sp2, 20, "cotan")
