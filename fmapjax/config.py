@@ -39,7 +39,9 @@ class DataConfig:
 @dataclasses.dataclass(frozen=True)
 class OptimConfig:
     """steps, batch (pairs per step), lr, seed; checkpoint_every / log_every in steps;
-    keep_checkpoints: how many to keep (0: all, for error-versus-steps curves)."""
+    keep_checkpoints: how many to keep (0: all, for error-versus-steps curves); solver /
+    alpha: the fmap layer in the loss, `fmap.solve_penalised`'s mask ('none': the paper's
+    plain lstsq; 'resolvent' or 'laplacian': the regularised layer) and weight."""
 
     steps: int = 10000
     batch: int = 8
@@ -48,6 +50,8 @@ class OptimConfig:
     checkpoint_every: int = 200
     log_every: int = 10
     keep_checkpoints: int = 2
+    solver: str = "none"
+    alpha: float = 1.0
 
 
 @dataclasses.dataclass(frozen=True)

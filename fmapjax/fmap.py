@@ -90,6 +90,22 @@ def solve_regularised(A: jax.Array, B: jax.Array, mask: jax.Array, alpha: float)
 
 
 
+def solve_penalised(A: jax.Array, B: jax.Array, evals1: jax.Array, evals2: jax.Array,
+                    mask: str = "resolvent", alpha: float = 1.0) -> jax.Array:
+    """C12 (k2, k1) = argmin ‖C A − B‖² + α' Σ_ij mask_ij C_ij², the layer used for the
+    learned pipeline. mask: 'resolvent', 'laplacian' (on evals1[:k1], evals2[:k2]) or 'none'
+    (plain `solve`); α' = alpha ‖A‖² / k1, so `alpha` does not depend on the features' scale.
+    """
+    if mask == "none":
+        return solve(A, B)
+    masks = {"resolvent": resolvent_mask, "laplacian": laplacian_mask}
+    if mask not in masks:
+        raise InputError(f"mask={mask!r}: use 'resolvent', 'laplacian' or 'none'")
+    k1, k2 = A.shape[0], B.shape[0]
+    penalty = masks[mask](evals1[:k1], evals2[:k2])
+    return solve_regularised(A, B, penalty, alpha * (A ** 2).sum() / k1)
+
+
 def solve_quadratic(A, B, mask=None, alpha=0.0, ops1=None, ops2=None, beta=0.0):
     """C12 (k2, k1) = argmin ‖C A − B‖² + α Σ mask_ij C_ij² + β Σ_f ‖C X_f − Y_f C‖², exactly.
 

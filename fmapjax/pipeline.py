@@ -159,8 +159,8 @@ def learned_features(net_config, params, xyz: np.ndarray, orders: int = 4,
     Why random orders: the ball query keeps the first `nsample` points of each ball in index
     order. Training sees randomly sampled, hence randomly ordered, points, while a mesh's
     own vertex order is spatially coherent, so fed as stored the network sees lopsided
-    neighbourhoods. On FAUST_r (docs/RESULTS.md) the CPU model scored 28.2 fed as stored,
-    21.0 with one random order and 19.2 with the mean of four.
+    neighbourhoods. On FAUST_r (docs/RESULTS.md) the CPU model scored 23.8 fed as stored,
+    18.4 with one random order and 16.9 with the mean of four (lstsq maps).
     """
     from fmapjax.train import features
 
@@ -181,23 +181,16 @@ def match_features(feats1, spec1, feats2, spec2, k: int, mask: str = "resolvent"
     shapes and their spectra `spec1`, `spec2` (a `Spectrum` or a prepared `Shape`: evals
     (≥k,), evecs (n, ≥k, or ≥zoomout_k for ZoomOut), evecs_trans (same, n)).
 
-    C12 = argmin ‖C A − B‖² + α' Σ mask ∘ C², with `mask` 'resolvent', 'laplacian' or
-    'none' (plain lstsq, as in training) and α' = alpha ‖A‖² / k, so `alpha` does not depend
-    on the features' scale. The penalty matters: on FAUST_r (docs/RESULTS.md) the CPU model
-    scored 19.2 with lstsq and 5.3 with the resolvent mask at alpha = 1.
+    C12 by `fmap.solve_penalised(mask, alpha)` ('none': plain lstsq). The penalty matters:
+    on FAUST_r (docs/RESULTS.md) the CPU model scored 16.9 with lstsq and 6.1 with the
+    resolvent mask at alpha = 1.
     """
     evecs_trans1, evecs1, evals1 = spec1.evecs_trans, spec1.evecs, spec1.evals
     evecs_trans2, evecs2, evals2 = spec2.evecs_trans, spec2.evecs, spec2.evals
     A = fmap.project(jnp.asarray(evecs_trans1), feats1, k)
     B = fmap.project(jnp.asarray(evecs_trans2), feats2, k)
-    if mask == "none":
-        C12 = fmap.solve(A, B)
-    else:
-        ev1, ev2 = jnp.asarray(evals1[:k]), jnp.asarray(evals2[:k])
-        masks = {"resolvent": fmap.resolvent_mask, "laplacian": fmap.laplacian_mask}
-        if mask not in masks:
-            raise InputError(f"mask={mask!r}: use 'resolvent', 'laplacian' or 'none'")
-        C12 = fmap.solve_regularised(A, B, masks[mask](ev1, ev2), alpha * (A ** 2).sum() / k)
+    C12 = fmap.solve_penalised(A, B, jnp.asarray(evals1[:k]), jnp.asarray(evals2[:k]), mask,
+                               alpha)
     e1, e2 = jnp.asarray(evecs1), jnp.asarray(evecs2)
     p2p = np.asarray(fmap.to_p2p(C12, e1, e2))
     p2p_zo = None

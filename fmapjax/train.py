@@ -1,5 +1,6 @@
-"""The training step: siamese features → spectral projection → both-direction lstsq fmaps
-→ unsupervised loss → Adam. Pure: state in, state out; the loop lives at the edge.
+"""The training step: siamese features → spectral projection → both-direction fmaps (the
+paper's lstsq, or the regularised layer) → unsupervised loss → Adam. Pure: state in, state
+out; the loop lives at the edge.
 
 A batch is a dict of arrays, B pairs of N sampled points each:
   xyz1, xyz2 (B, N, 3); evecs_trans1, evecs_trans2 (B, k, N) (the sampled columns of each
@@ -36,25 +37,29 @@ def init_state(net: PointNet2Config, tx, key: jax.Array, n_points: int) -> Train
     return TrainState(params, tx.init(params), jnp.zeros((), jnp.int32))
 
 
-def pair_losses(feats1, feats2, batch, weights):
-    """Per-pair (L, terms) from features (B, N, d) and the batch's bases, vmapped."""
+def pair_losses(feats1, feats2, batch, weights, solver: str = "none", alpha: float = 1.0):
+    """Per-pair (L, terms) from features (B, N, d) and the batch's bases, vmapped; the
+    fmaps by `fmap.solve_penalised(solver, alpha)` ('none': lstsq) in both directions."""
     A = jnp.einsum("bkn,bnd->bkd", batch["evecs_trans1"], feats1)
     B = jnp.einsum("bkn,bnd->bkd", batch["evecs_trans2"], feats2)
-    C12 = jax.vmap(fmap.solve)(A, B)
-    C21 = jax.vmap(fmap.solve)(B, A)
+    solve = jax.vmap(lambda a, b, e1, e2: fmap.solve_penalised(a, b, e1, e2, solver, alpha))
+    C12 = solve(A, B, batch["evals1"], batch["evals2"])
+    C21 = solve(B, A, batch["evals2"], batch["evals1"])
     return jax.vmap(lambda c12, c21, e1, e2: losses.fmap_loss(c12, c21, e1, e2, weights))(
         C12, C21, batch["evals1"], batch["evals2"])
 
 
-def make_train_step(net: PointNet2Config, weights: losses.LossWeights, tx) -> Callable:
-    """`step(state, batch) -> (state, metrics)`, jitted (one compile per batch shape)."""
+def make_train_step(net: PointNet2Config, weights: losses.LossWeights, tx,
+                    solver: str = "none", alpha: float = 1.0) -> Callable:
+    """`step(state, batch) -> (state, metrics)`, jitted (one compile per batch shape);
+    `solver`, `alpha`: the fmap layer (`pair_losses`)."""
     model = PointNet2(net)
 
     def loss_fn(params, batch):
         xyz = jnp.concatenate([batch["xyz1"], batch["xyz2"]], 0)  # one siamese forward
         feats = model.apply(params, xyz)
         nb = batch["xyz1"].shape[0]
-        total, terms = pair_losses(feats[:nb], feats[nb:], batch, weights)
+        total, terms = pair_losses(feats[:nb], feats[nb:], batch, weights, solver, alpha)
         return total.mean(), {name: v.mean() for name, v in terms.items()}
 
     @jax.jit
@@ -114,7 +119,8 @@ def fit(config, shapes, run_dir, progress: bool = True, stop_after: int | None =
         kept = [line for line in log_path.read_text().splitlines()
                 if line and json.loads(line)["step"] <= start]
         log_path.write_text("".join(line + "\n" for line in kept))
-    step_fn = make_train_step(config.net, config.loss, tx)
+    step_fn = make_train_step(config.net, config.loss, tx, config.train.solver,
+                              config.train.alpha)
     end = opt.steps if stop_after is None else min(opt.steps, start + stop_after)
     bar = None
     if progress:

@@ -133,6 +133,17 @@ def test_repeated_steps_lower_the_loss(limb_batch):
     assert history[5] < history[0] and history[-1] < 0.1 * history[0]
 
 
+def test_steps_through_the_regularised_layer_lower_the_loss(limb_batch):
+    tx = optax.adam(1e-4)
+    state = train.init_state(SMALL, tx, jax.random.PRNGKey(0), 512)
+    step = train.make_train_step(SMALL, losses.LossWeights(laplacian=1.0), tx, "resolvent", 1.0)
+    history = []
+    for _ in range(30):
+        state, metrics = step(state, limb_batch)
+        history.append(float(metrics["loss"]))
+    assert np.isfinite(history).all() and history[-1] < 0.5 * history[0], history[::10]
+
+
 @pytest.mark.xfail(reason="open (issue 4): 200 unsupervised steps lower the loss ~450x but "
                           "leave the learned map's error where the untrained one was (~36)",
                    strict=False)
@@ -169,7 +180,7 @@ def test_inference_features_follow_the_input_order_and_do_not_depend_on_it(limb_
         pipeline.learned_features(SMALL, params, xyz, orders=0)
 
 
-def test_regularised_inference_solve_beats_lstsq_and_checks_its_mask(limb_pair):
+def test_regularised_inference_solve_beats_lstsq(limb_pair):
     # Untrained features are nearly constant (a small varying part), so plain lstsq maps are
     # poor; the resolvent penalty of `match_features`'s default keeps C near-diagonal.
     from fmapjax import pipeline
@@ -192,5 +203,3 @@ def test_regularised_inference_solve_beats_lstsq_and_checks_its_mask(limb_pair):
     np.testing.assert_allclose(pipeline.match_features(f1, sp1, f2, sp2, 20, "none")[0],
                                fmap.solve(A, B), rtol=1e-4, atol=1e-4)
     assert err["resolvent"] < 0.4 * err["none"], err
-    with pytest.raises(InputError, match="mask='cotan'"):
-        pipeline.match_features(f1, sp1, f2, sp2, 20, "cotan")

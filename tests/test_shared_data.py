@@ -20,3 +20,23 @@ def test_every_shape_loads_preprocesses_and_has_valid_ground_truth(data_root, na
         assert vts.min() >= 1 and vts.max() <= m.n_vertices, f  # 1-based vertex indices
         spec = eigenpairs(M.normalise(m), 10)
         assert abs(spec.evals[0]) < 1e-6 and (np.diff(spec.evals) >= 0).all(), f
+
+
+def test_shipped_model_matches_two_faust_test_shapes(data_root, tmp_path):
+    # The default model of `fmapjax match`, through the library path the CLI uses, on two
+    # FAUST_r test shapes it never saw (both stored in the common frame).
+    from fmapjax import align, evaluate, geodesics, pipeline, pretrained
+    from fmapjax.data import datasets, prepare
+
+    params, cfg = pretrained.load()
+    shapes, vts = [], []
+    for name in ("tr_reg_080", "tr_reg_081"):
+        mesh = datasets.load_shape("FAUST_r", name, data_root)
+        shapes.append(prepare.prepare_shape(name, mesh, align.IDENTITY, cfg.data, tmp_path))
+        vts.append(datasets.load_vts("FAUST_r", name, mesh.n_vertices, data_root))
+    f1, f2 = (pipeline.learned_features(cfg.net, params, s.xyz, cfg.eval.orders) for s in shapes)
+    _, p2p, _ = pipeline.match_features(f1, shapes[0], f2, shapes[1], cfg.data.k,
+                                        cfg.eval.mask, cfg.eval.alpha)
+    dist = geodesics.distance_matrix(shapes[0].mesh, cache_dir=tmp_path)
+    error = evaluate.geodesic_errors(p2p, vts[0], vts[1], dist, 1.0).mean()
+    assert error < LIMIT, error
