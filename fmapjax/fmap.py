@@ -86,7 +86,28 @@ def solve_regularised(A: jax.Array, B: jax.Array, mask: jax.Array, alpha: float)
     gram = A @ A.T  # (k1, k1)
     rhs = B @ A.T  # (k2, k1): row i is A b_i
     systems = gram[None] + alpha * jax.vmap(jnp.diag)(mask)  # (k2, k1, k1)
-    return jnp.linalg.solve(systems, rhs[..., None])[..., 0]
+    return spd_solve(systems, rhs)
+
+
+def spd_solve(M: jax.Array, b: jax.Array) -> jax.Array:
+    """x (..., n) with M x = b for symmetric positive definite M (..., n, n), by Gauss–Jordan
+    elimination without pivoting (stable for SPD), in plain XLA ops.
+
+    Why not `jnp.linalg.solve`: its LAPACK custom calls, batched inside a jitted training
+    step beside the network, deadlocked XLA's CPU runtime here (jax 0.10.2, 2 cores); this
+    loop has no custom call and differentiates like any other.
+    """
+    n = M.shape[-1]
+    aug = jnp.concatenate([M, b[..., None]], axis=-1)  # (..., n, n + 1)
+
+    def eliminate(i, aug):
+        row = jnp.take(aug, i, axis=-2)  # (..., n + 1)
+        row = row / jnp.take(row, i, axis=-1)[..., None]
+        col = jnp.take(aug, i, axis=-1)  # (..., n)
+        aug = aug - col[..., :, None] * row[..., None, :]
+        return aug + (jnp.arange(n) == i)[:, None] * row[..., None, :]
+
+    return jax.lax.fori_loop(0, n, eliminate, aug)[..., -1]
 
 
 

@@ -184,18 +184,19 @@ def test_input_errors(rng):
 
 
 def test_penalised_solve_is_scale_free_and_reduces_to_its_parts(rng):
-    A = jnp.asarray(rng.normal(size=(12, 40)))
-    B = jnp.asarray(rng.normal(size=(10, 40)))
-    ev1, ev2 = jnp.sort(jnp.asarray(rng.random(12))), jnp.sort(jnp.asarray(rng.random(10)))
-    C = fmap.solve_penalised(A, B, ev1, ev2, "resolvent", 1.0)
-    # alpha is relative to ‖A‖²: scaling the features leaves the map unchanged
-    np.testing.assert_allclose(fmap.solve_penalised(7 * A, 7 * B, ev1, ev2), C, rtol=1e-4, atol=1e-6)
-    np.testing.assert_allclose(
-        C, fmap.solve_regularised(A, B, fmap.resolvent_mask(ev1, ev2), float((A ** 2).sum()) / 12),
-        rtol=1e-4, atol=1e-6)
-    np.testing.assert_allclose(fmap.solve_penalised(A, B, ev1, ev2, "none"), fmap.solve(A, B),
-                               rtol=1e-4, atol=1e-6)
-    # the penalty pulls C towards zero where the mask is large, so it moves C off lstsq
-    assert float(jnp.abs(C - fmap.solve(A, B)).max()) > 1e-3
-    with pytest.raises(InputError, match="mask='cotan'"):
-        fmap.solve_penalised(A, B, ev1, ev2, "cotan")
+    with jax.enable_x64(True):  # the facts, not float32 rounding
+        A = jnp.asarray(rng.normal(size=(12, 40)))
+        B = jnp.asarray(rng.normal(size=(10, 40)))
+        ev1, ev2 = jnp.sort(jnp.asarray(rng.random(12))), jnp.sort(jnp.asarray(rng.random(10)))
+        C = fmap.solve_penalised(A, B, ev1, ev2, "resolvent", 1.0)
+        # alpha is relative to ‖A‖²: scaling the features leaves the map unchanged
+        np.testing.assert_allclose(fmap.solve_penalised(7 * A, 7 * B, ev1, ev2), C, rtol=1e-9)
+        np.testing.assert_allclose(
+            C, fmap.solve_regularised(A, B, fmap.resolvent_mask(ev1, ev2), float((A ** 2).sum()) / 12),
+            rtol=1e-9)
+        np.testing.assert_allclose(fmap.solve_penalised(A, B, ev1, ev2, "none"), fmap.solve(A, B),
+                                   rtol=1e-9)
+        # the penalty pulls C towards zero where the mask is large, so it moves C off lstsq
+        assert float(jnp.abs(C - fmap.solve(A, B)).max()) > 1e-3
+        with pytest.raises(InputError, match="mask='cotan'"):
+            fmap.solve_penalised(A, B, ev1, ev2, "cotan")
