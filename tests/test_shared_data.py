@@ -39,4 +39,6 @@ def test_shipped_model_matches_two_faust_test_shapes(data_root, tmp_path):
                                         cfg.eval.mask, cfg.eval.alpha)
     dist = geodesics.distance_matrix(shapes[0].mesh, cache_dir=tmp_path)
     error = evaluate.geodesic_errors(p2p, vts[0], vts[1], dist, 1.0).mean()
-    assert error < LIMIT, error
+    # measured 2.86 (2026-12-12); the k = 30 ground-truth floor is ~2.7, a flipped or
+    # scrambled map scores over 10
+    assert error < 4.0, error
