@@ -145,7 +145,8 @@ def test_steps_through_the_regularised_layer_lower_the_loss(limb_batch):
 
 
 @pytest.mark.xfail(reason="open (issue 4): 200 unsupervised steps lower the loss ~450x but "
-                          "leave the learned map's error where the untrained one was (~36)",
+                          "leave the learned map's error where the untrained one was (~36 "
+                          "with lstsq; with the default inference 4.6 before, 4.2-4.6 after)",
                    strict=False)
 def test_overfitting_a_pair_improves_the_map(limb_pair, limb_batch):
     s1, s2, gt = limb_pair
