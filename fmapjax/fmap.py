@@ -110,7 +110,6 @@ def spd_solve(M: jax.Array, b: jax.Array) -> jax.Array:
     return jax.lax.fori_loop(0, n, eliminate, aug)[..., -1]
 
 
-
 def solve_penalised(A: jax.Array, B: jax.Array, evals1: jax.Array, evals2: jax.Array,
                     mask: str = "resolvent", alpha: float = 1.0) -> jax.Array:
     """C12 (k2, k1) = argmin ‖C A − B‖² + α' Σ_ij mask_ij C_ij², the layer used for the
