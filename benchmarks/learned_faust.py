@@ -17,7 +17,6 @@ toe vote). Ground truth is read only to score the maps. Test pairs: the same see
 as axiomatic_faust.py.
 """
 import argparse
-import dataclasses
 import sys
 import warnings
 from pathlib import Path
@@ -50,9 +49,12 @@ all_pairs = [(i, j) for i in ids for j in ids if i < j]
 pairs = [all_pairs[t] for t in sorted(rng.choice(len(all_pairs), args.pairs, replace=False))]
 names = sorted({f"tr_reg_{i:03d}" for p in pairs for i in p})
 params, cfg = train.load_params(args.run_dir)
-data = dataclasses.replace(cfg.data, k=cfg.data.k)
+data = cfg.data
 raw = {n: D.load_shape("FAUST_r", n, root) for n in names}
 vts = {n: D.load_vts("FAUST_r", n, raw[n].n_vertices, root) for n in names}
+# Geodesics do not change under the rotations compared below: one matrix per shape, read once
+# (a rotated copy would otherwise hash to a new cache entry and be recomputed).
+dists = {n: geodesics.distance_matrix(M.normalise(raw[n])) for n in names}
 stored_al = align.load_alignments(Path(args.run_dir) / "alignments.json")
 
 
@@ -72,7 +74,7 @@ def score(shapes, p, orders=None, mask=None, alphas=None):
     errs = []
     for i, j in pairs:
         a, b = shapes[f"tr_reg_{i:03d}"], shapes[f"tr_reg_{j:03d}"]
-        d = geodesics.distance_matrix(a.mesh)
+        d = dists[a.name]
         row = []
         for alpha in alphas:
             _, p2p, _ = pipeline.match_features(feats[a.name], a, feats[b.name], b, cfg.data.k,

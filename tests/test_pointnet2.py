@@ -101,10 +101,15 @@ def learned_error(cfg, params, s1, s2, gt, k):
     A = fmap.project(jnp.asarray(sp1.evecs_trans, jnp.float32), f1)
     B = fmap.project(jnp.asarray(sp2.evecs_trans, jnp.float32), f2)
     p2p = fmap.to_p2p(fmap.solve(A, B), jnp.asarray(sp1.evecs, jnp.float32), jnp.asarray(sp2.evecs, jnp.float32))
+    return map_error(p2p, m1, m2, gt)
+
+
+def map_error(p2p_21, m1, m2, gt):
+    """Mean geodesic error of p2p_21 against the generated pair's ground truth gt (n2,)."""
     d1 = geodesics.distances(m1, np.unique(gt)).astype(np.float32)
     full = np.zeros((m1.n_vertices,) * 2, np.float32)
     full[np.unique(gt)] = d1
-    return evaluate.geodesic_errors(p2p, gt, np.arange(m2.n_vertices), full, 1.0).mean()
+    return evaluate.geodesic_errors(p2p_21, gt, np.arange(m2.n_vertices), full, 1.0).mean()
 
 
 @pytest.fixture(scope="module")
@@ -192,13 +197,10 @@ def test_regularised_inference_solve_beats_lstsq(limb_pair):
     params = P.PointNet2(SMALL).init(jax.random.PRNGKey(0), jnp.zeros((1, 512, 3)))
     f1 = pipeline.learned_features(SMALL, params, s1.mesh.vertices, orders=2)
     f2 = pipeline.learned_features(SMALL, params, s2.mesh.vertices, orders=2)
-    d1 = geodesics.distances(m1, np.unique(gt)).astype(np.float32)
-    full = np.zeros((m1.n_vertices,) * 2, np.float32)
-    full[np.unique(gt)] = d1
     err = {}
     for mask in ("none", "resolvent"):
-        C12, p2p, _ = pipeline.match_features(f1, sp1, f2, sp2, 20, mask, 1.0)
-        err[mask] = evaluate.geodesic_errors(p2p, gt, np.arange(m2.n_vertices), full, 1.0).mean()
+        _, p2p, _ = pipeline.match_features(f1, sp1, f2, sp2, 20, mask, 1.0)
+        err[mask] = map_error(p2p, m1, m2, gt)
     A = fmap.project(jnp.asarray(sp1.evecs_trans, jnp.float32), f1, 20)
     B = fmap.project(jnp.asarray(sp2.evecs_trans, jnp.float32), f2, 20)
     np.testing.assert_allclose(pipeline.match_features(f1, sp1, f2, sp2, 20, "none")[0],
