@@ -28,6 +28,11 @@ ap.add_argument("--consensus", type=int, default=0, metavar="K",
                      "(and the reference), combined by rotation consensus")
 ap.add_argument("--from-file", action="store_true",
                 help="take the first pass from experiments/alignments/NAME.json")
+ap.add_argument("--learned", action="store_true",
+                help="last pass: refine each shape with the shipped model (align.learned_rotation) "
+                     "against the dataset's reference")
+ap.add_argument("--flip-check", action="store_true",
+                help="with --learned: also refine from the half turn, keep the lower energy")
 args = ap.parse_args()
 common.pin_threads(2)
 warnings.simplefilter("ignore")
@@ -76,17 +81,36 @@ for name in args.datasets:
             refs = [(f"{ref_ds}/{ref_shape}", ref_mesh, ref_alignment)]
             refs += [(p, meshes[p], first[p]) for p in picks if p != s][: args.consensus]
             auto[s] = align.consensus_rotation(m, refs, resolve_facing=humans)
+    if args.learned:
+        from fmapjax import pretrained
+
+        model = pretrained.load()
+        ref_key = ref_shape
+        if chain:  # the chain's reference itself, refined against the chain's shape
+            auto[ref_key] = align.learned_rotation(ref_mesh, auto[ref_key],
+                                                   D.load_shape(*chain, root), align.IDENTITY,
+                                                   model, "/".join(chain))
+        for s in shapes:
+            if s != ref_key:
+                auto[s] = align.learned_rotation(meshes[s], auto[s], ref_mesh, auto[ref_key],
+                                                 model, f"{ref_ds}/{ref_shape}",
+                                                 flip_check=args.flip_check)
     secs = (time.perf_counter() - t0) / len(shapes)
     geo = {s: align.geometric_rotation(m) for s, m in meshes.items()}
     if args.write:
         align.save_alignments(out, auto, meta={
-            "method": f"axiomatic map to {ref_ds}/{ref_shape}"
+            "method": ("first pass as in the previous file: " if args.from_file else "")
+                      + f"axiomatic map to {ref_ds}/{ref_shape}"
                       + (f" (itself aligned the same way to {'/'.join(chain)})" if chain else "")
                       + "; FAUST_r/tr_reg_000 as stored is the common frame (up +y, facing +z);"
                       " robust Kabsch on the matched points"
                       + ("; facing sign by the toe vote" if humans else "")
                       + (f"; second pass: consensus over {args.consensus} other shapes aligned "
-                         "by the first pass and the reference" if args.consensus else ""),
+                         "by the first pass and the reference" if args.consensus else "")
+                      + ("; then refined by Kabsch on the shipped model's learned map to the "
+                         "reference (align.learned_rotation"
+                         + (", half-turn checked by the learned energy)" if args.flip_check else ")")
+                         if args.learned else ""),
             "command": " ".join(["python benchmarks/alignment.py"] + sys.argv[1:]), "date": time.strftime("%Y-%m-%d"),
             "ground_truth_used": False})
     # measurement (ground truth used only here)

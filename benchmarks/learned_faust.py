@@ -13,7 +13,7 @@ from the test pairs).
 Otherwise, at the latest checkpoint with the run's inference settings: (a) shapes as stored,
 (b) automatically aligned (the alignment file), (c) each shape turned by a seeded random
 rotation in SO(3), then aligned automatically (axiomatic map to tr_reg_000 + robust Kabsch +
-toe vote). Ground truth is read only to score the maps. Test pairs: the same seeded subset
+toe vote; with --learned-align, then `align.learned_rotation` with this model). Ground truth is read only to score the maps. Test pairs: the same seeded subset
 as axiomatic_faust.py.
 """
 import argparse
@@ -33,6 +33,12 @@ ap.add_argument("--curve", action="store_true")
 ap.add_argument("--curve-every", type=int, default=100, metavar="STEPS",
                 help="checkpoints on the curve: every STEPS steps")
 ap.add_argument("--inference", action="store_true")
+ap.add_argument("--alignments", default=None, metavar="FILE",
+                help="(b)'s alignment file (default: the one the run trained with, RUN_DIR/"
+                     "alignments.json)")
+ap.add_argument("--learned-align", action="store_true",
+                help="(c): refine each alignment with align.learned_rotation (this model, "
+                     "half-turn check), as experiments/alignments/FAUST_r.json now is")
 args = ap.parse_args()
 warnings.simplefilter("ignore")
 
@@ -55,7 +61,7 @@ vts = {n: D.load_vts("FAUST_r", n, raw[n].n_vertices, root) for n in names}
 # Geodesics do not change under the rotations compared below: one matrix per shape, read once
 # (a rotated copy would otherwise hash to a new cache entry and be recomputed).
 dists = {n: geodesics.distance_matrix(M.normalise(raw[n])) for n in names}
-stored_al = align.load_alignments(Path(args.run_dir) / "alignments.json")
+stored_al = align.load_alignments(args.alignments or Path(args.run_dir) / "alignments.json")
 
 
 def prepared(alignments):
@@ -121,6 +127,9 @@ for n in names:
     Q = M.random_rotation(rot_rng)
     m = M.rotate(raw[n], Q)
     a = align.reference_rotation(m, ref, align.IDENTITY, "FAUST_r/tr_reg_000")
+    if args.learned_align:
+        a = align.learned_rotation(m, a, ref, align.IDENTITY, (params, cfg),
+                                   "FAUST_r/tr_reg_000", flip_check=True)
     turned[n] = prepare.prepare_shape(n, m, a, data)
 ec = score(turned, params)
 print(f"\n{len(pairs)} FAUST_r test pairs (seed {args.seed}), {args.run_dir} step "

@@ -11,6 +11,8 @@ Two methods, composable:
   frame with the axiomatic pipeline (intrinsic, so blind to how the shape is turned), then
   fit the rotation to the matched points (robust Kabsch on the best-matched half). It
   recovers any rotation in SO(3).
+- `learned_rotation` (refinement): the same fit on the map of a trained network, which is
+  good on the whole body, so it removes the torso bias of the axiomatic fit on twisted poses.
 
 `Alignment` carries the rotation, a confidence in [0, 1] and how it was obtained; applying
 one rotates about the area-weighted centroid and leaves the centroid in place.
@@ -57,6 +59,7 @@ class Alignment:
 
 
 IDENTITY = Alignment(np.eye(3), 1.0, "identity")
+HALF_TURN = np.diag([-1.0, 1.0, -1.0])  # 180° about the up axis (+y)
 
 
 def apply(mesh: Mesh, alignment: Alignment) -> Mesh:
@@ -187,9 +190,70 @@ def reference_rotation(mesh: Mesh, reference: Mesh, reference_alignment: Alignme
         w = vertex_weights(mesh)
         x = (mesh.vertices - (w[:, None] * mesh.vertices).sum(0)) @ R.T
         if toe_offset(x, w, np.array([0.0, 1, 0]), np.array([0.0, 0, 1])) < 0:
-            R = np.diag([-1.0, 1.0, -1.0]) @ R
+            R = HALF_TURN @ R
             method += "+toe-flip"
     return Alignment(R, inlier_share, method)
+
+
+def learned_rotation(mesh: Mesh, alignment: Alignment, reference: Mesh,
+                     reference_alignment: Alignment, model, name: str = "reference",
+                     iterations: int = 2, flip_check: bool = False, zoomout_k: int = 60,
+                     cache_dir=None) -> Alignment:
+    """Refine `alignment` (from `reference_rotation`, say) with a trained feature network:
+    map the shape to the aligned reference with the learned pipeline (features on the shape
+    as currently turned, regularised fmap, ZoomOut to `zoomout_k`), fit a rotation by Kabsch
+    on every matched point, and repeat `iterations` times.
+
+    Why: the axiomatic map behind `reference_rotation` is good on the torso but not on the
+    limbs, so it is fitted on the best-matched half and is biased on twisted poses (FAUST_r's
+    pose 8 came out ~35° off). The learned map is good on the whole body, so the whole-body
+    fit is safe. model: (params, ExperimentConfig), e.g. `pretrained.load()`.
+    flip_check: also refine from the half turn about up and keep the result with the lower
+    unsupervised energy (E1 + E2 + E3 against the reference); right on FAUST_r, unreliable
+    on other classes (docs/RESULTS.md). Confidence: 1 − E / E_half_turned (0: no margin).
+    """
+    import dataclasses as dc
+
+    import jax.numpy as jnp
+
+    from fmapjax.data.prepare import prepare_shape, turned
+    from fmapjax.losses import fmap_loss
+    from fmapjax.pipeline import match_projections, sampled_projection
+
+    params, cfg = model
+    k = cfg.data.k
+    data = dc.replace(cfg.data, k=max(k, zoomout_k))
+    ref = prepare_shape(name, reference, reference_alignment, data, cache_dir)
+    A_ref = sampled_projection(cfg.net, params, ref, k)
+    start = prepare_shape("shape", mesh, alignment, data, cache_dir)  # decomposed once
+
+    def fit(a: Alignment):
+        shape = turned(start, a.rotation @ alignment.rotation.T)
+        A = sampled_projection(cfg.net, params, shape, k)
+        C12, _, p2p = match_projections(A_ref, ref, A, shape, cfg.eval.mask, cfg.eval.alpha,
+                                        zoomout_k, cfg.eval.zoomout_step)
+        C21 = match_projections(A, shape, A_ref, ref, cfg.eval.mask, cfg.eval.alpha)[0]
+        evals1, evals2 = jnp.asarray(ref.evals[:k]), jnp.asarray(shape.evals[:k])
+        energy = float(fmap_loss(jnp.asarray(C12), jnp.asarray(C21), evals1, evals2)[0])
+        return shape, p2p, energy
+
+    def refine(a: Alignment) -> tuple[Alignment, float]:
+        for _ in range(iterations):
+            shape, p2p, _ = fit(a)
+            R = kabsch(shape.mesh.vertices, ref.mesh.vertices[p2p])
+            a = Alignment(R @ a.rotation, a.confidence, a.method)
+        return a, fit(a)[2]
+
+    best, energy = refine(alignment)
+    method = f"learned:{name}"
+    if flip_check:
+        turned, energy_turned = refine(Alignment(HALF_TURN @ alignment.rotation, 0.0, ""))
+        if energy_turned < energy:
+            best, energy, energy_turned, method = turned, energy_turned, energy, method + "+flip"
+    else:
+        energy_turned = fit(Alignment(HALF_TURN @ best.rotation, 0.0, ""))[2]
+    confidence = float(np.clip(1.0 - energy / max(energy_turned, 1e-12), 0.0, 1.0))
+    return Alignment(best.rotation, confidence, method)
 
 
 def rotation_angle(R: np.ndarray) -> float:

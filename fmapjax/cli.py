@@ -86,10 +86,7 @@ def _load_model(checkpoint):
 
     if checkpoint is None:
         return (*pretrained.load(), "the shipped pretrained model")
-    path = Path(checkpoint)
-    if pretrained.available(path):
-        return (*pretrained.load(path), str(path))
-    return (*train.load_params(path), str(path))
+    return (*train.load_params(checkpoint), str(checkpoint))
 
 
 def _rotation_arg(text):
@@ -169,9 +166,12 @@ def _match(args) -> int:
         else:
             a_src = (_rotation_arg(args.rotation_src) if args.rotation_src
                      else align.geometric_rotation(src))
-            a_tgt = (_rotation_arg(args.rotation_tgt) if args.rotation_tgt
-                     else align.reference_rotation(tgt, src, a_src, "SRC",
-                                                   cache_dir=args.cache_dir))
+            if args.rotation_tgt:
+                a_tgt = _rotation_arg(args.rotation_tgt)
+            else:  # axiomatic fit to SRC, then the whole-body fit on the learned map
+                a_tgt = align.reference_rotation(tgt, src, a_src, "SRC", cache_dir=args.cache_dir)
+                a_tgt = align.learned_rotation(tgt, a_tgt, src, a_src, (params, cfg), "SRC",
+                                               cache_dir=args.cache_dir)
         for name, a in (("SRC", a_src), ("TGT", a_tgt)):
             print(f"  {name} rotation ({a.method}, confidence {a.confidence:.2f}): "
                   f"{np.round(a.rotation, 3).tolist()}")
@@ -268,9 +268,12 @@ def _eval(args) -> int:
 
     import numpy as np
 
-    from fmapjax import evaluate, geodesics, pipeline, train
+    from fmapjax import evaluate, geodesics, pipeline, pretrained, train
     from fmapjax.data import datasets, prepare
+    from fmapjax.errors import InputError
 
+    if args.out is None and pretrained.available(args.checkpoint):
+        raise InputError(f"{args.checkpoint}: a saved model folder; give --out for the results")
     params, cfg = train.load_params(args.checkpoint)
     dataset = args.dataset or cfg.data.dataset
     data = dataclasses.replace(cfg.data, dataset=dataset,
@@ -388,7 +391,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.set_defaults(run=_train)
 
     e = sub.add_parser("eval", help="geodesic errors of a trained model on every test pair")
-    e.add_argument("checkpoint", help="a run folder (runs/NAME)")
+    e.add_argument("checkpoint", help="a run folder (runs/NAME) or a saved model folder "
+                                      "(fmapjax/pretrained/faust_cpu)")
     e.add_argument("--dataset", default=None, help="default: the training dataset")
     e.add_argument("--split", default="test")
     e.add_argument("--out", default=None, help="default CHECKPOINT/eval_DATASET")

@@ -175,6 +175,26 @@ def learned_features(net_config, params, xyz: np.ndarray, orders: int = 4,
     return total / orders
 
 
+def sampled_projection(net_config, params, shape, k: int, n_points: int = 2048,
+                       samples: int = 4, seed: int = 0) -> jnp.ndarray:
+    """(k, d) spectral projection evecs_trans[:k] F of a prepared shape's features,
+    estimated as training does: the mean over `samples` seeded random subsets of `n_points`
+    vertices of evecs_trans[:k, idx] F(xyz[idx]) · n / n_points.
+
+    One compile per `n_points`, whatever the mesh size, so it is the cheap projection for
+    searches that evaluate many rotations of one shape (`align.learned_rotation`).
+    """
+    from fmapjax.train import features
+
+    n = shape.xyz.shape[0]
+    total = 0.0
+    for r in range(samples):
+        idx = np.random.default_rng([seed, r]).choice(n, n_points, replace=n < n_points)
+        f = features(net_config, params, jnp.asarray(shape.xyz[idx]))
+        total = total + jnp.asarray(shape.evecs_trans[:k, idx] * (n / n_points)) @ f
+    return total / samples
+
+
 def match_features(feats1, spec1, feats2, spec2, k: int, mask: str = "resolvent",
                    alpha: float = 1.0, zoomout_k: int | None = None, zoomout_step: int = 5):
     """(C12, p2p_21, p2p_21 after ZoomOut or None) from per-vertex features (n, d) of two
@@ -185,16 +205,22 @@ def match_features(feats1, spec1, feats2, spec2, k: int, mask: str = "resolvent"
     on FAUST_r (docs/RESULTS.md) the CPU model scored 16.9 with lstsq and 6.1 with the
     resolvent mask at alpha = 1.
     """
-    evecs_trans1, evecs1, evals1 = spec1.evecs_trans, spec1.evecs, spec1.evals
-    evecs_trans2, evecs2, evals2 = spec2.evecs_trans, spec2.evecs, spec2.evals
-    A = fmap.project(jnp.asarray(evecs_trans1), feats1, k)
-    B = fmap.project(jnp.asarray(evecs_trans2), feats2, k)
-    C12 = fmap.solve_penalised(A, B, jnp.asarray(evals1[:k]), jnp.asarray(evals2[:k]), mask,
-                               alpha)
-    e1, e2 = jnp.asarray(evecs1), jnp.asarray(evecs2)
+    A = fmap.project(jnp.asarray(spec1.evecs_trans), feats1, k)
+    B = fmap.project(jnp.asarray(spec2.evecs_trans), feats2, k)
+    return match_projections(A, spec1, B, spec2, mask, alpha, zoomout_k, zoomout_step)
+
+
+def match_projections(A, spec1, B, spec2, mask: str = "resolvent", alpha: float = 1.0,
+                      zoomout_k: int | None = None, zoomout_step: int = 5):
+    """`match_features` from the projections A (k1, d), B (k2, d) of the two shapes'
+    features: (C12 (k2, k1), p2p_21, p2p_21 after ZoomOut or None)."""
+    k1, k2 = A.shape[0], B.shape[0]
+    C12 = fmap.solve_penalised(A, B, jnp.asarray(spec1.evals[:k1]),
+                               jnp.asarray(spec2.evals[:k2]), mask, alpha)
+    e1, e2 = jnp.asarray(spec1.evecs), jnp.asarray(spec2.evecs)
     p2p = np.asarray(fmap.to_p2p(C12, e1, e2))
     p2p_zo = None
     if zoomout_k:
-        p2p_zo = np.asarray(zoomout.zoomout(C12, e1, e2, jnp.asarray(evecs_trans2), zoomout_k,
-                                            zoomout_step)[1])
+        p2p_zo = np.asarray(zoomout.zoomout(C12, e1, e2, jnp.asarray(spec2.evecs_trans),
+                                            zoomout_k, zoomout_step)[1])
     return np.asarray(C12), p2p, p2p_zo

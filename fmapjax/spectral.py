@@ -76,11 +76,14 @@ def eigenpairs(mesh: Mesh, k: int) -> Spectrum:
     # A fixed start vector: ARPACK's default is random, which made repeated solves (and
     # everything trained on them) differ in the last digits.
     v0 = np.random.default_rng(0).uniform(0.5, 1.5, mesh.n_vertices)
+    # ARPACK's default basis of 2k+1 vectors makes each restart cost O(n k²) for large k;
+    # k + 64 converged in fewer flops for k >= 64 on FAUST_r (benchmarks/RESULTS.md).
+    ncv = min(mesh.n_vertices - 1, max(20, min(2 * k + 1, k + 64)))
     last = None
     for shift in (1e-5, 1e-4, 1e-3, 1e-2):
         try:
             evals, evecs = spla.eigsh(stiffness, k=k, M=m, sigma=-shift * scale, which="LM",
-                                      tol=1e-10, v0=v0)
+                                      tol=1e-10, v0=v0, ncv=ncv)
             break
         except (RuntimeError, spla.ArpackError, spla.ArpackNoConvergence) as exc:
             last = exc

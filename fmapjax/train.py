@@ -155,16 +155,22 @@ def fit(config, shapes, run_dir, progress: bool = True, stop_after: int | None =
 
 
 def load_params(run_dir, step: int | None = None):
-    """(params, config) of a run's checkpoint (latest unless `step`)."""
+    """(params, config) of a run's checkpoint (latest unless `step`), or of a saved model
+    folder (`fmapjax.pretrained`, which holds one step)."""
     import json
     from pathlib import Path
 
     import orbax.checkpoint as ocp
 
+    from fmapjax import pretrained
     from fmapjax.config import from_dict
     from fmapjax.errors import InputError
 
     run_dir = Path(run_dir).resolve()
+    if pretrained.available(run_dir):
+        if step is not None:
+            raise InputError(f"{run_dir}: a saved model holds one step; --step does not apply")
+        return pretrained.load(run_dir)
     cfg_path = run_dir / "config.json"
     if not cfg_path.is_file():
         raise InputError(f"{run_dir}: not a training run (no config.json)")

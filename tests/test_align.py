@@ -83,3 +83,19 @@ def test_alignment_never_reads_ground_truth(tmp_path, monkeypatch, reference):
     assert not [p for p in opened if p.endswith((".vts", ".baryc_gt"))]
     source = inspect.getsource(align)
     assert ".vts" not in source and "baryc_gt" not in source and "load_vts" not in source
+
+
+def test_turned_shape_equals_preparing_the_turned_mesh(reference, tmp_path, rng):
+    from fmapjax.config import DataConfig
+    from fmapjax.data import prepare
+
+    cfg = DataConfig(dataset="gen", k=12)
+    first = align.Alignment(M.random_rotation(rng), 1.0, "test")
+    R = M.random_rotation(rng)
+    shape = prepare.turned(prepare.prepare_shape("s", reference, first, cfg, tmp_path), R)
+    direct = prepare.prepare_shape("s", reference,
+                                   align.Alignment(R @ first.rotation, 1.0, "test"), cfg,
+                                   tmp_path)
+    np.testing.assert_allclose(shape.mesh.vertices, direct.mesh.vertices, atol=1e-9)
+    np.testing.assert_allclose(shape.xyz, direct.xyz, atol=1e-5)
+    np.testing.assert_allclose(shape.evals, direct.evals, rtol=1e-4, atol=1e-4)

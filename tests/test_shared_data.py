@@ -42,3 +42,49 @@ def test_shipped_model_matches_two_faust_test_shapes(data_root, tmp_path):
     # measured 2.86 (2026-12-12); the k = 30 ground-truth floor is ~2.7, a flipped or
     # scrambled map scores over 10
     assert error < 4.0, error
+
+
+def _facing_error(data_root, name, alignment, ref_mesh, ref_vts):
+    """Angle (degrees) between an aligned FAUST_r shape and the aligned reference, by Kabsch
+    on ground-truth correspondences (the test's measurement; alignment never sees them)."""
+    from fmapjax import align
+    from fmapjax.data import datasets
+
+    mesh = align.apply(datasets.load_shape("FAUST_r", name, data_root), alignment)
+    vts = datasets.load_vts("FAUST_r", name, mesh.n_vertices, data_root)
+    return align.rotation_angle(align.kabsch(mesh.vertices[vts], ref_mesh.vertices[ref_vts]))
+
+
+def test_shipped_faust_alignments_face_like_tr_reg_000(data_root):
+    from fmapjax import align
+    from fmapjax.data import datasets, prepare
+
+    table = align.load_alignments(prepare.alignment_file("FAUST_r"))
+    ref = align.apply(datasets.load_shape("FAUST_r", "tr_reg_000", data_root), table["tr_reg_000"])
+    ref_vts = datasets.load_vts("FAUST_r", "tr_reg_000", ref.n_vertices, data_root)
+    errors = {n: _facing_error(data_root, n, a, ref, ref_vts) for n, a in table.items()}
+    assert len(errors) == 100
+    worst = max(errors, key=errors.get)
+    assert errors[worst] < 30.0, (worst, errors[worst])
+
+
+def test_learned_rotation_fixes_a_twisted_pose(data_root, tmp_path):
+    # tr_reg_098 (pose 8, a test shape) is twisted: the axiomatic fit, good on the torso,
+    # leaves it ~38° off the whole-body frame; the learned map's whole-body fit does not.
+    from fmapjax import align, pretrained
+    from fmapjax.data import datasets
+
+    ref = datasets.load_shape("FAUST_r", "tr_reg_000", data_root)
+    ref_vts = datasets.load_vts("FAUST_r", "tr_reg_000", ref.n_vertices, data_root)
+    mesh = datasets.load_shape("FAUST_r", "tr_reg_098", data_root)
+    start = align.reference_rotation(mesh, ref, cache_dir=tmp_path)
+    assert _facing_error(data_root, "tr_reg_098", start, ref, ref_vts) > 30.0
+    model = pretrained.load()
+    refined = align.learned_rotation(mesh, start, ref, align.IDENTITY, model, cache_dir=tmp_path)
+    assert refined.method.startswith("learned:")
+    assert _facing_error(data_root, "tr_reg_098", refined, ref, ref_vts) < 10.0  # measured 2.8
+    # a further yaw of 40° is undone, and the half-turn check keeps the right facing
+    yaw = align.Alignment(M.rotation_matrix("y", 40.0) @ refined.rotation, 0.0, "test")
+    again = align.learned_rotation(mesh, yaw, ref, align.IDENTITY, model, flip_check=True,
+                                   cache_dir=tmp_path)
+    assert align.rotation_angle(again.rotation @ refined.rotation.T) < 5.0

@@ -68,6 +68,16 @@ def prepare_shape(name: str, mesh: Mesh, alignment: align.Alignment, config: Dat
     return Shape(name, unit, xyz, spec.evecs, spec.evecs_trans, evals.astype(np.float32))
 
 
+def turned(shape: Shape, rotation: np.ndarray) -> Shape:
+    """`shape` rotated by `rotation` (3, 3) about its centroid (the origin), as
+    `prepare_shape` with the rotation composed onto the alignment would give, without
+    decomposing it again: the eigenpairs do not change under a rigid motion."""
+    R = np.asarray(rotation, np.float64)
+    mesh = shape.mesh.replace(vertices=shape.mesh.vertices @ R.T)
+    xyz = (shape.xyz.astype(np.float64) @ R.T).astype(np.float32)
+    return dataclasses.replace(shape, mesh=mesh, xyz=xyz)
+
+
 def prepare(config: DataConfig, split: str | None = None, root=None, cache_dir=None,
             progress=None) -> list[Shape]:
     """Prepared shapes of `config.dataset`'s split (default `config.split`).
