@@ -35,7 +35,8 @@ ap.add_argument("--curve-every", type=int, default=100, metavar="STEPS",
 ap.add_argument("--inference", action="store_true")
 ap.add_argument("--alignments", default=None, metavar="FILE",
                 help="(b)'s alignment file (default: the one the run trained with, RUN_DIR/"
-                     "alignments.json)")
+                     "alignments.json, or for a saved model folder experiments/alignments/"
+                     "FAUST_r.json)")
 ap.add_argument("--learned-align", action="store_true",
                 help="(c): refine each alignment with align.learned_rotation (this model, "
                      "half-turn check), as experiments/alignments/FAUST_r.json now is")
@@ -61,7 +62,9 @@ vts = {n: D.load_vts("FAUST_r", n, raw[n].n_vertices, root) for n in names}
 # Geodesics do not change under the rotations compared below: one matrix per shape, read once
 # (a rotated copy would otherwise hash to a new cache entry and be recomputed).
 dists = {n: geodesics.distance_matrix(M.normalise(raw[n])) for n in names}
-stored_al = align.load_alignments(args.alignments or Path(args.run_dir) / "alignments.json")
+run_al = Path(args.run_dir) / "alignments.json"
+stored_al = align.load_alignments(args.alignments or
+                                  (run_al if run_al.is_file() else prepare.alignment_file("FAUST_r")))
 
 
 def prepared(alignments):

@@ -10,7 +10,7 @@ import jax
 import numpy as np
 import pytest
 
-from fmapjax import cli, config as C, train
+from fmapjax import cli, config as C, pretrained, train
 from fmapjax.data import datasets, prepare, synthetic
 from fmapjax.errors import DataError, InputError
 
@@ -134,6 +134,14 @@ def test_train_and_eval_end_to_end(gen_root, tmp_path, capsys):
     assert "fmapjax + ZoomOut" in (run / "eval_GEN" / "table.md").read_text()
     assert cli.main(common + ["eval", str(tmp_path / "nope")]) == 2
     assert "not a training run" in capsys.readouterr().err
+    # a saved model folder loads like a run (one step) but keeps its results out of itself
+    saved = tmp_path / "saved"
+    pretrained.save(params, cfg, saved, {})
+    loaded, _ = train.load_params(saved)
+    assert np.allclose(jax.tree_util.tree_leaves(loaded)[0], jax.tree_util.tree_leaves(params)[0],
+                       atol=1e-2)
+    assert cli.main(common + ["eval", str(saved)]) == 2
+    assert "give --out" in capsys.readouterr().err
 
 
 def test_match_cli_contract_learned_and_axiomatic(gen_root, tmp_path, capsys):
