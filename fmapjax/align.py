@@ -247,9 +247,9 @@ def learned_rotation(mesh: Mesh, alignment: Alignment, reference: Mesh,
     best, energy = refine(alignment)
     method = f"learned:{name}"
     if flip_check:
-        turned, energy_turned = refine(Alignment(HALF_TURN @ alignment.rotation, 0.0, ""))
+        flipped, energy_turned = refine(Alignment(HALF_TURN @ alignment.rotation, 0.0, ""))
         if energy_turned < energy:
-            best, energy, energy_turned, method = turned, energy_turned, energy, method + "+flip"
+            best, energy, energy_turned, method = flipped, energy_turned, energy, method + "+flip"
     else:
         energy_turned = fit(Alignment(HALF_TURN @ best.rotation, 0.0, ""))[2]
     confidence = float(np.clip(1.0 - energy / max(energy_turned, 1e-12), 0.0, 1.0))

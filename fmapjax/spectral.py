@@ -62,6 +62,14 @@ def laplacian(mesh: Mesh) -> tuple[sp.csc_matrix, np.ndarray]:
     return sp.csc_matrix(stiffness), np.asarray(mass.diagonal(), dtype=np.float64)
 
 
+def arpack_ncv(n: int, k: int) -> int:
+    """ARPACK's Lanczos basis size for k eigenpairs of an n-vertex mesh: scipy's 2k+1,
+    capped at k + 64."""
+    # Each restart costs O(n ncv²): for large k the default basis spends more flops than it
+    # saves in restarts (5–25% faster at k = 200 on FAUST_r, benchmarks/RESULTS.md).
+    return min(n - 1, max(20, min(2 * k + 1, k + 64)))
+
+
 def eigenpairs(mesh: Mesh, k: int) -> Spectrum:
     """First `k` eigenpairs of L φ = λ M φ by shift-invert Lanczos (float64).
 
@@ -76,9 +84,7 @@ def eigenpairs(mesh: Mesh, k: int) -> Spectrum:
     # A fixed start vector: ARPACK's default is random, which made repeated solves (and
     # everything trained on them) differ in the last digits.
     v0 = np.random.default_rng(0).uniform(0.5, 1.5, mesh.n_vertices)
-    # ARPACK's default basis of 2k+1 vectors makes each restart cost O(n k²) for large k;
-    # k + 64 converged in fewer flops for k >= 64 on FAUST_r (benchmarks/RESULTS.md).
-    ncv = min(mesh.n_vertices - 1, max(20, min(2 * k + 1, k + 64)))
+    ncv = arpack_ncv(mesh.n_vertices, k)
     last = None
     for shift in (1e-5, 1e-4, 1e-3, 1e-2):
         try:
