@@ -88,3 +88,34 @@ def test_learned_rotation_fixes_a_twisted_pose(data_root, tmp_path):
     again = align.learned_rotation(mesh, yaw, ref, align.IDENTITY, model, flip_check=True,
                                    cache_dir=tmp_path)
     assert align.rotation_angle(again.rotation @ refined.rotation.T) < 5.0
+
+
+def test_shrec16_partial_names_split_and_ground_truth(data_root):
+    from fmapjax.data import datasets
+    from fmapjax.errors import DataError
+
+    for kind, total in (("cuts", 120), ("holes", 79)):
+        names = datasets.shrec16_names(kind, root=data_root)
+        train = datasets.shrec16_names(kind, "train", root=data_root)
+        test = datasets.shrec16_names(kind, "test", root=data_root)
+        assert len(names) == total and sorted(train + test) == names and not set(train) & set(test)
+        assert test == datasets.shrec16_names(kind, "test", root=data_root)  # seeded
+        assert test != datasets.shrec16_names(kind, "test", seed=1, root=data_root)
+        per_class = [sum(datasets.shrec16_class(n) == c for n in test)
+                     for c in datasets.SHREC16_CLASSES]
+        assert min(per_class) >= 3  # a third of every class (10 to 15 shapes each)
+    # These two partial shapes keep their null shape's pose, so each vertex lies on the
+    # ground-truth point; an off-by-one triangle index would put it ~1% of the size away.
+    for name in ("cuts_wolf_shape_3", "cuts_centaur_shape_3"):
+        null = datasets.load_shrec16("null_" + datasets.shrec16_class(name), root=data_root)
+        part = datasets.load_shrec16(name, root=data_root)
+        faces, weights = datasets.load_baryc(name, part.n_vertices, null, root=data_root)
+        points = (null.vertices[null.faces[faces]] * weights[:, :, None]).sum(1)
+        size = np.ptp(null.vertices, axis=0).max()
+        assert np.linalg.norm(part.vertices - points, axis=1).max() < 1e-3 * size
+        nearest = null.vertices[datasets.baryc_to_vertices(null, faces, weights)]
+        assert np.median(np.linalg.norm(part.vertices - nearest, axis=1)) < 5e-3 * size
+    with pytest.raises(DataError, match="cuts_wolf_shape_3.baryc_gt: .* expected"):
+        datasets.load_baryc("cuts_wolf_shape_3", 7, null, root=data_root)
+    with pytest.raises(DataError, match="not a SHREC'16 partial shape name"):
+        datasets.load_shrec16("cuts_zebra_shape_1", root=data_root)

@@ -1,7 +1,9 @@
 """The benchmark datasets as data: where their files are, their splits, their ground truth.
 
 Layout (see the data README): `ROOT/NAME/off/*.off` meshes and `ROOT/NAME/corres/*.vts`
-ground truth (1-based vertex of each shape for every reference point). The root comes
+ground truth (1-based vertex of each shape for every reference point). SHREC'16 partial is
+read in place from `ROOT/SHREC16_partial.zip`: partial shapes (`cuts`, `holes`) with
+`.baryc_gt` ground truth against their class's full `null` shape. The root comes
 from `--data-root` or `$FMAPJAX_DATA`. Shapes are returned as stored; the training and
 evaluation code normalises them (alignment, scale) as its config says.
 """
@@ -120,3 +122,115 @@ def load_vts(name: str, shape: str, n_vertices: int, root=None) -> np.ndarray:
         raise DataError(f"{path}: indices must be 1..{n_vertices} (1-based), found "
                         f"{vts.min()}..{vts.max()}")
     return vts - 1
+
+
+# --------------------------------------------------------------------------------------
+# SHREC'16 partial (read from the zip in place)
+
+SHREC16_ZIP = "SHREC16_partial.zip"
+SHREC16_CLASSES = ("cat", "centaur", "david", "dog", "horse", "michael", "victoria", "wolf")
+
+
+def _shrec16(root):
+    import zipfile
+
+    path = data_root(root) / SHREC16_ZIP
+    if not path.is_file():
+        raise DataError(f"{path}: missing SHREC'16 partial archive")
+    try:
+        return path, zipfile.ZipFile(path)
+    except zipfile.BadZipFile as exc:
+        raise DataError(f"{path}: not a readable zip ({exc})") from None
+
+
+def shrec16_class(name: str) -> str:
+    """The class of a partial shape name, e.g. 'cuts_cat_shape_1' → 'cat'."""
+    parts = name.split("_")
+    if len(parts) != 4 or parts[0] not in ("cuts", "holes") or parts[1] not in SHREC16_CLASSES:
+        raise DataError(f"{name!r}: not a SHREC'16 partial shape name (KIND_CLASS_shape_N)")
+    return parts[1]
+
+
+def shrec16_names(kind: str = "cuts", split: str = "all", seed: int = 0,
+                  test_share: float = 1 / 3, root=None) -> list[str]:
+    """Partial shape names of `kind` ('cuts' or 'holes'), sorted. The release has no split:
+    'train' / 'test' are a seeded one, `test_share` of each class in test."""
+    if kind not in ("cuts", "holes"):
+        raise DataError(f"SHREC'16 kind {kind!r}: use 'cuts' or 'holes'")
+    if split not in ("all", "train", "test"):
+        raise DataError(f"split {split!r}: use 'train', 'test' or 'all'")
+    _, z = _shrec16(root)
+    with z:
+        names = sorted(Path(m).stem for m in z.namelist()
+                       if m.startswith(f"SHREC16_partial/{kind}/") and m.endswith(".off"))
+    if split == "all":
+        return names
+    rng = np.random.default_rng(seed)
+    test = set()
+    for cls in SHREC16_CLASSES:
+        members = [n for n in names if shrec16_class(n) == cls]
+        n_test = int(round(test_share * len(members)))
+        test.update(members[i] for i in rng.permutation(len(members))[:n_test])
+    return [n for n in names if (n in test) == (split == "test")]
+
+
+def _read_member(z, path: Path, member: str) -> Mesh:
+    import tempfile
+
+    try:
+        data = z.read(member)
+    except KeyError:
+        raise DataError(f"{path}: no member {member}") from None
+    with tempfile.TemporaryDirectory() as tmp:
+        local = Path(tmp) / Path(member).name
+        local.write_bytes(data)
+        mesh = read_mesh(local)
+    return mesh.replace(name=f"{path}:{member}")
+
+
+def load_shrec16(name: str, root=None) -> Mesh:
+    """A partial shape ('cuts_cat_shape_1') or a class's full shape ('null_cat'), as stored.
+    The null meshes are not cleaned beyond `validate` (face order is kept, so the
+    `.baryc_gt` triangle indices stay valid)."""
+    path, z = _shrec16(root)
+    with z:
+        if name.startswith("null_"):
+            cls = name[len("null_"):]
+            if cls not in SHREC16_CLASSES:
+                raise DataError(f"{name!r}: no such SHREC'16 class ({', '.join(SHREC16_CLASSES)})")
+            return _read_member(z, path, f"SHREC16_partial/null/{cls}.off")
+        kind = name.split("_")[0]
+        shrec16_class(name)
+        return _read_member(z, path, f"SHREC16_partial/{kind}/{name}.off")
+
+
+def load_baryc(name: str, n_vertices: int, null: Mesh, root=None):
+    """Ground truth of partial shape `name` (n_vertices) on its class's null shape:
+    (faces (n,) 0-based triangle of `null`, weights (n, 3)). The file is 1-based."""
+    path, z = _shrec16(root)
+    member = f"SHREC16_partial/{name.split('_')[0]}/{name}.baryc_gt"
+    with z:
+        try:
+            table = np.loadtxt(z.open(member), ndmin=2)
+        except KeyError:
+            raise DataError(f"{path}: no member {member}") from None
+        except ValueError as exc:
+            raise DataError(f"{path}:{member}: malformed ground truth ({exc})") from None
+    where = f"{path}:{member}"
+    if table.shape != (n_vertices, 4):
+        raise DataError(f"{where}: {table.shape[0]} rows of {table.shape[1]}, expected "
+                        f"{n_vertices} rows (one per vertex) of 4")
+    faces = table[:, 0].astype(np.int64)
+    if not np.array_equal(faces, table[:, 0]) or faces.min() < 1 or faces.max() > len(null.faces):
+        raise DataError(f"{where}: triangle indices must be integers in 1..{len(null.faces)} "
+                        f"(1-based), found {table[:, 0].min():g}..{table[:, 0].max():g}")
+    weights = table[:, 1:]
+    if np.abs(weights.sum(1) - 1).max() > 1e-3 or weights.min() < -1e-6:
+        raise DataError(f"{where}: barycentric weights must be ≥ 0 and sum to 1")
+    return faces - 1, weights
+
+
+def baryc_to_vertices(null: Mesh, faces: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """(n,) 0-based vertex of `null` nearest to each ground-truth point: the corner of its
+    triangle with the largest barycentric weight."""
+    return null.faces[faces, np.argmax(weights, axis=1)]
