@@ -326,15 +326,23 @@ def _align(args) -> int:
     from fmapjax.mesh import read_mesh
 
     reference = read_mesh(args.reference)
+    model = _load_model(args.checkpoint)[:2] if args.learned else None
+    ref_name = Path(args.reference).name
     results = {}
     for path in args.meshes:
-        a = align.reference_rotation(read_mesh(path), reference, align.IDENTITY,
-                                     Path(args.reference).name, args.cache_dir)
+        mesh = read_mesh(path)
+        a = align.reference_rotation(mesh, reference, align.IDENTITY, ref_name, args.cache_dir)
+        if model is not None:
+            a = align.learned_rotation(mesh, a, reference, align.IDENTITY, model, ref_name,
+                                       flip_check=args.flip_check, cache_dir=args.cache_dir)
         results[Path(path).stem] = a
-        print(f"{path}: confidence {a.confidence:.2f}, rotation {a.rotation.round(3).tolist()}")
-    align.save_alignments(args.out, results, meta={
-        "method": f"axiomatic map to {args.reference} (taken as the common frame), "
-                  "robust Kabsch", "ground_truth_used": False})
+        print(f"{path}: {a.method}, confidence {a.confidence:.2f}, "
+              f"rotation {a.rotation.round(3).tolist()}")
+    method = f"axiomatic map to {args.reference} (taken as the common frame), robust Kabsch"
+    if model is not None:
+        method += (f"; refined by Kabsch on the learned map of {args.checkpoint or 'the shipped model'}"
+                   + (", half-turn checked by the learned energy" if args.flip_check else ""))
+    align.save_alignments(args.out, results, meta={"method": method, "ground_truth_used": False})
     print(f"wrote {args.out}")
     return 0
 
@@ -404,6 +412,14 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("meshes", nargs="+")
     a.add_argument("--reference", required=True)
     a.add_argument("--out", required=True, help="alignment JSON file to write")
+    a.add_argument("--learned", action="store_true",
+                   help="refine each rotation by a whole-body fit on the learned map to the "
+                        "reference (align.learned_rotation), as experiments/alignments/ were made")
+    a.add_argument("--flip-check", action="store_true",
+                   help="with --learned: also try the half turn about up, keep the lower energy "
+                        "(right on FAUST_r, unreliable on SCAPE_a: docs/RESULTS.md)")
+    a.add_argument("--checkpoint", default=None,
+                   help="with --learned: a run folder or saved model (default: the shipped one)")
     a.set_defaults(run=_align)
     return p
 

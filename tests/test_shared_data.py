@@ -119,3 +119,19 @@ def test_shrec16_partial_names_split_and_ground_truth(data_root):
         datasets.load_baryc("cuts_wolf_shape_3", 7, null, root=data_root)
     with pytest.raises(DataError, match="not a SHREC'16 partial shape name"):
         datasets.load_shrec16("cuts_zebra_shape_1", root=data_root)
+
+
+def test_align_cli_learned_refines_a_twisted_pose(data_root, tmp_path, capsys):
+    from fmapjax import align, cli
+    from fmapjax.data import datasets
+
+    off = data_root / "FAUST_r" / "off"
+    out = tmp_path / "al.json"
+    assert cli.main(["--cache-dir", str(tmp_path), "align", str(off / "tr_reg_098.off"),
+                     "--reference", str(off / "tr_reg_000.off"), "--learned", "--out",
+                     str(out)]) == 0
+    a = align.load_alignments(out)["tr_reg_098"]
+    assert a.method == "learned:tr_reg_000.off" and "learned:" in capsys.readouterr().out
+    ref = datasets.load_shape("FAUST_r", "tr_reg_000", data_root)
+    ref_vts = datasets.load_vts("FAUST_r", "tr_reg_000", ref.n_vertices, data_root)
+    assert _facing_error(data_root, "tr_reg_098", a, ref, ref_vts) < 10.0
