@@ -63,6 +63,21 @@ def test_generic_dataset_splits_and_ground_truth(gen_root):
         datasets.shape_names("GEN", "train", gen_root / "nowhere")
 
 
+def test_alignment_from_a_users_file(tmp_path):
+    from fmapjax import align
+    from fmapjax.mesh import rotation_matrix
+
+    path = tmp_path / "mine.json"
+    R = rotation_matrix("y", 30.0)
+    align.save_alignments(path, {"a": align.Alignment(R, 0.5, "by hand")})
+    cfg = C.DataConfig(dataset="GEN", alignment=str(path))
+    assert np.allclose(prepare.alignments_for(cfg, ["a"])["a"].rotation, R)
+    with pytest.raises(DataError, match="mine.json: no alignment for shape 'b'"):
+        prepare.alignments_for(cfg, ["a", "b"])
+    with pytest.raises(DataError, match="use 'file', a .json file"):
+        prepare.alignments_for(C.DataConfig(alignment="fil"), ["a"])
+
+
 def test_batches_are_a_function_of_seed_and_step(gen_root, tmp_path):
     cfg = C.load(None, TINY)
     shapes = prepare.prepare(cfg.data, "train", gen_root, tmp_path)

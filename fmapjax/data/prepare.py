@@ -47,9 +47,13 @@ def alignments_for(config: DataConfig, names: list[str], seed: int = 0) -> dict:
     if config.alignment == "random":
         rng = np.random.default_rng(seed)
         return {n: align.Alignment(random_rotation(rng), 0.0, "random") for n in names}
-    if config.alignment != "file":
-        raise DataError(f"data.alignment={config.alignment!r}: use 'file', 'none' or 'random'")
-    path = alignment_file(config.dataset)
+    if config.alignment.endswith(".json"):  # a user's own file (`fmapjax align --out`)
+        path = Path(config.alignment)
+    elif config.alignment == "file":
+        path = alignment_file(config.dataset)
+    else:
+        raise DataError(f"data.alignment={config.alignment!r}: use 'file', a .json file, "
+                        "'none' or 'random'")
     table = align.load_alignments(path)
     missing = [n for n in names if n not in table]
     if missing:
