@@ -31,6 +31,9 @@ ap.add_argument("--from-file", action="store_true",
 ap.add_argument("--learned", action="store_true",
                 help="last pass: refine each shape with the shipped model (align.learned_rotation) "
                      "against the dataset's reference")
+ap.add_argument("--learned-consensus", type=int, default=0, metavar="K",
+                help="last pass: each shape against K other shapes as aligned so far, each by "
+                     "the axiomatic fit + learned pass, combined by rotation consensus")
 ap.add_argument("--flip-check", action="store_true",
                 help="with --learned: also refine from the half turn, keep the lower energy")
 args = ap.parse_args()
@@ -95,6 +98,15 @@ for name in args.datasets:
                 auto[s] = align.learned_rotation(meshes[s], auto[s], ref_mesh, auto[ref_key],
                                                  model, f"{ref_ds}/{ref_shape}",
                                                  flip_check=args.flip_check)
+    if args.learned_consensus:
+        from fmapjax import pretrained
+
+        model = pretrained.load()
+        so_far = dict(auto)
+        picks = [shapes[int(i)] for i in np.linspace(0, len(shapes) - 1, args.learned_consensus + 1)]
+        for s in shapes:
+            refs = [(p, meshes[p], so_far[p]) for p in picks if p != s][: args.learned_consensus]
+            auto[s] = align.learned_consensus_rotation(meshes[s], refs, model)
     secs = (time.perf_counter() - t0) / len(shapes)
     geo = {s: align.geometric_rotation(m) for s, m in meshes.items()}
     if args.write:
@@ -110,7 +122,11 @@ for name in args.datasets:
                       + ("; then refined by Kabsch on the shipped model's learned map to the "
                          "reference (align.learned_rotation"
                          + (", half-turn checked by the learned energy)" if args.flip_check else ")")
-                         if args.learned else ""),
+                         if args.learned else "")
+                      + (f"; then, for each shape, the axiomatic fit and the learned pass against "
+                         f"{args.learned_consensus} other shapes as aligned so far, combined by "
+                         "rotation consensus (align.learned_consensus_rotation)"
+                         if args.learned_consensus else ""),
             "command": " ".join(["python benchmarks/alignment.py"] + sys.argv[1:]), "date": time.strftime("%Y-%m-%d"),
             "ground_truth_used": False})
     # measurement (ground truth used only here)

@@ -256,6 +256,22 @@ def learned_rotation(mesh: Mesh, alignment: Alignment, reference: Mesh,
     return Alignment(best.rotation, confidence, method)
 
 
+def learned_consensus_rotation(mesh: Mesh, references: list[tuple[str, Mesh, Alignment]],
+                               model, cache_dir=None) -> Alignment:
+    """`reference_rotation` then `learned_rotation` against each aligned reference, combined
+    by `consensus`. Each estimate starts from the intrinsic axiomatic map, so it does not
+    depend on how the shape is turned; a reference that maps it flipped or in a bad pose is
+    outvoted. On SCAPE_a this fixed a kneeling pose that every single reference got wrong
+    (docs/RESULTS.md). Confidence: the share of references that agree within 20°."""
+    found = []
+    for name, ref, a in references:
+        start = reference_rotation(mesh, ref, a, name, cache_dir)
+        found.append(learned_rotation(mesh, start, ref, a, model, name, cache_dir=cache_dir))
+    R, agreement = consensus([f.rotation for f in found])
+    names = ",".join(name for name, _, _ in references)
+    return Alignment(R, agreement, f"learned-consensus:{names}")
+
+
 def rotation_angle(R: np.ndarray) -> float:
     """Angle in degrees of a rotation matrix."""
     return float(np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1.0, 1.0))))
