@@ -263,7 +263,7 @@ def learned_consensus_rotation(mesh: Mesh, references: list[tuple[str, Mesh, Ali
     depend on how the shape is turned; a reference that maps it flipped or in a bad pose is
     outvoted. On SCAPE_a it put a kneeling pose 9° off, where the learned pass from the
     chained file had left it 87° off (docs/RESULTS.md). Confidence: the share of references
-    that agree within 20°.""")
+    that agree within 20°."""
     found = []
     for name, ref, a in references:
         start = reference_rotation(mesh, ref, a, name, cache_dir)
