@@ -22,8 +22,7 @@ import numpy as np  # noqa: E402
 from fmapjax import align, evaluate, geodesics, pretrained  # noqa: E402
 from fmapjax.data import datasets as D  # noqa: E402
 from fmapjax.data.prepare import alignment_file, prepare_shape, turned  # noqa: E402
-from fmapjax.losses import fmap_loss  # noqa: E402
-from fmapjax.pipeline import match_projections, sampled_projection  # noqa: E402
+from fmapjax.pipeline import fmap_energy, match_projections, sampled_projection  # noqa: E402
 
 PAIRS = {"FAUST_r": [(80, 81), (82, 95), (84, 88), (90, 97), (91, 99), (85, 93)],
          "SCAPE_a": [(62, 63), (64, 66), (65, 68), (52, 57), (60, 61), (67, 69)]}
@@ -36,9 +35,8 @@ k = cfg.data.k
 
 def energy_and_error(s1, s2, vts1, vts2, dist1):
     A, B = (sampled_projection(cfg.net, params, s, k) for s in (s1, s2))
-    C12, p2p_21, _ = match_projections(A, s1, B, s2, cfg.eval.mask, cfg.eval.alpha)
-    C21 = match_projections(B, s2, A, s1, cfg.eval.mask, cfg.eval.alpha)[0]
-    energy = float(fmap_loss(C12, C21, s1.evals[:k], s2.evals[:k])[0])
+    p2p_21 = match_projections(A, s1, B, s2, cfg.eval.mask, cfg.eval.alpha)[1]
+    energy = fmap_energy(A, s1, B, s2, cfg.eval.mask, cfg.eval.alpha)
     return energy, evaluate.geodesic_errors(np.asarray(p2p_21), vts1, vts2, dist1, 1.0).mean()
 
 

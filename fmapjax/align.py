@@ -214,11 +214,8 @@ def learned_rotation(mesh: Mesh, alignment: Alignment, reference: Mesh,
     """
     import dataclasses as dc
 
-    import jax.numpy as jnp
-
     from fmapjax.data.prepare import prepare_shape, turned
-    from fmapjax.losses import fmap_loss
-    from fmapjax.pipeline import match_projections, sampled_projection
+    from fmapjax.pipeline import fmap_energy, match_projections, sampled_projection
 
     params, cfg = model
     k = cfg.data.k
@@ -227,22 +224,22 @@ def learned_rotation(mesh: Mesh, alignment: Alignment, reference: Mesh,
     A_ref = sampled_projection(cfg.net, params, ref, k)
     start = prepare_shape("shape", mesh, alignment, data, cache_dir)  # decomposed once
 
-    def fit(a: Alignment):
+    def project(a: Alignment):
         shape = turned(start, a.rotation @ alignment.rotation.T)
-        A = sampled_projection(cfg.net, params, shape, k)
-        C12, _, p2p = match_projections(A_ref, ref, A, shape, cfg.eval.mask, cfg.eval.alpha,
-                                        zoomout_k, cfg.eval.zoomout_step)
-        C21 = match_projections(A, shape, A_ref, ref, cfg.eval.mask, cfg.eval.alpha)[0]
-        evals1, evals2 = jnp.asarray(ref.evals[:k]), jnp.asarray(shape.evals[:k])
-        energy = float(fmap_loss(jnp.asarray(C12), jnp.asarray(C21), evals1, evals2)[0])
-        return shape, p2p, energy
+        return shape, sampled_projection(cfg.net, params, shape, k)
+
+    def energy_at(a: Alignment) -> float:
+        shape, A = project(a)
+        return fmap_energy(A_ref, ref, A, shape, cfg.eval.mask, cfg.eval.alpha)
 
     def refine(a: Alignment) -> tuple[Alignment, float]:
         for _ in range(iterations):
-            shape, p2p, _ = fit(a)
+            shape, A = project(a)
+            p2p = match_projections(A_ref, ref, A, shape, cfg.eval.mask, cfg.eval.alpha,
+                                    zoomout_k, cfg.eval.zoomout_step)[2]
             R = kabsch(shape.mesh.vertices, ref.mesh.vertices[p2p])
             a = Alignment(R @ a.rotation, a.confidence, a.method)
-        return a, fit(a)[2]
+        return a, energy_at(a)
 
     best, energy = refine(alignment)
     method = f"learned:{name}"
@@ -251,7 +248,7 @@ def learned_rotation(mesh: Mesh, alignment: Alignment, reference: Mesh,
         if energy_turned < energy:
             best, energy, energy_turned, method = flipped, energy_turned, energy, method + "+flip"
     else:
-        energy_turned = fit(Alignment(HALF_TURN @ best.rotation, 0.0, ""))[2]
+        energy_turned = energy_at(Alignment(HALF_TURN @ best.rotation, 0.0, ""))
     confidence = float(np.clip(1.0 - energy / max(energy_turned, 1e-12), 0.0, 1.0))
     return Alignment(best.rotation, confidence, method)
 

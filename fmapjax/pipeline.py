@@ -210,6 +210,18 @@ def match_features(feats1, spec1, feats2, spec2, k: int, mask: str = "resolvent"
     return match_projections(A, spec1, B, spec2, mask, alpha, zoomout_k, zoomout_step)
 
 
+def fmap_energy(A, spec1, B, spec2, mask: str = "resolvent", alpha: float = 1.0) -> float:
+    """The unsupervised energy E1 + E2 + E3 (`losses.fmap_loss`) of the pair's maps C12 and
+    C21, each solved from the projections A (k, d), B (k, d) as `match_projections` does."""
+    from fmapjax.losses import fmap_loss
+
+    k = A.shape[0]
+    evals1, evals2 = jnp.asarray(spec1.evals[:k]), jnp.asarray(spec2.evals[:k])
+    C12 = fmap.solve_penalised(A, B, evals1, evals2, mask, alpha)
+    C21 = fmap.solve_penalised(B, A, evals2, evals1, mask, alpha)
+    return float(fmap_loss(C12, C21, evals1, evals2)[0])
+
+
 def match_projections(A, spec1, B, spec2, mask: str = "resolvent", alpha: float = 1.0,
                       zoomout_k: int | None = None, zoomout_step: int = 5):
     """`match_features` from the projections A (k1, d), B (k2, d) of the two shapes'
