@@ -157,28 +157,35 @@ def solve_quadratic(A, B, mask=None, alpha=0.0, ops1=None, ops2=None, beta=0.0):
 
 
 @functools.partial(jax.jit, static_argnames=("chunk",))
-def nn_query(x: jax.Array, y: jax.Array, chunk: int = 1024) -> jax.Array:
-    """(m,) index of the nearest row of x (n, k) for each row of y (m, k), Euclidean.
+def nn_query(x: jax.Array, y: jax.Array, chunk: int = 256) -> jax.Array:
+    """(m,) index of the nearest row of x (n, k) for each row of y (m, k), Euclidean; the
+    lowest index among equally near rows.
 
-    Brute force by argmin ‖x‖² − 2 y·x, in chunks of at most `chunk` query rows so memory
-    stays O(chunk · n); the chunks split m evenly, so no work is wasted on padding.
+    Brute force on ‖x‖² − 2 y·x, in chunks of at most `chunk` query rows so memory stays
+    O(chunk · n); the chunks split m evenly, so no work is wasted on padding.
     """
-    m = y.shape[0]
+    m, n = y.shape[0], x.shape[0]
     n_chunks = -(-m // min(chunk, m))
     size = -(-m // n_chunks)
     yp = jnp.pad(y, ((0, n_chunks * size - m), (0, 0))).reshape(n_chunks, size, y.shape[1])
     xx = (x * x).sum(1)
     xt = -2.0 * x.T
+    rows = jnp.arange(n, dtype=jnp.int32)
 
     def one(yc):
-        return jnp.argmin(xx[None, :] + yc @ xt, axis=1)
+        d = xx[None, :] + yc @ xt
+        # Two plain min-reductions vectorise on XLA:CPU where argmin's (value, index)
+        # reduction does not: 1.8x faster for a whole ZoomOut (benchmarks/RESULTS.md).
+        hit = d == d.min(axis=1, keepdims=True)
+        return jnp.where(hit, rows[None, :], n).min(axis=1)
 
     return jax.lax.map(one, yp).reshape(-1)[:m]
 
 
 def default_chunk(n1: int) -> int:
-    """Query rows per chunk so one chunk's distance block stays near 64 MB of float32."""
-    return int(max(64, min(8192, 2 ** 24 // max(n1, 1))))
+    """Query rows per chunk so one chunk's distance block (chunk, n1) stays near 1 MB of
+    float32, in cache while it is reduced."""
+    return int(max(16, min(4096, 2 ** 18 // max(n1, 1))))
 
 
 def to_p2p(C12: jax.Array, evecs1: jax.Array, evecs2: jax.Array) -> jax.Array:

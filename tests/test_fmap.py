@@ -81,6 +81,14 @@ def test_p2p_matches_kdtree(rng):
     assert (ours32 == cKDTree(x).query(y)[1]).mean() > 0.999
 
 
+def test_nn_query_ties_take_the_lowest_index(rng):
+    x = rng.normal(size=(50, 8)).astype(np.float32)
+    x = np.concatenate([x, x])  # every row twice: each query has two nearest rows
+    order = rng.permutation(100)
+    got = np.asarray(fmap.nn_query(jnp.asarray(x), jnp.asarray(x[order]), chunk=7))
+    np.testing.assert_array_equal(got, order % 50)
+
+
 def test_zoomout_reduces_error(pair):
     e1, e2, et2 = basis(pair, 60)
     C_gt = fmap.from_p2p(jnp.asarray(pair["gt"]), e1[:, :20], et2[:20])
