@@ -99,14 +99,19 @@ for name in args.datasets:
                                                  model, f"{ref_ds}/{ref_shape}",
                                                  flip_check=args.flip_check)
     if args.learned_consensus:
+        import jax
+
         from fmapjax import pretrained
 
         model = pretrained.load()
         so_far = dict(auto)
-        picks = [shapes[int(i)] for i in np.linspace(0, len(shapes) - 1, args.learned_consensus + 1)]
+        # partners: the shapes the previous pass was most confident about
+        picks = sorted(shapes, key=lambda s: -so_far[s].confidence)[: args.learned_consensus + 1]
         for s in shapes:
             refs = [(p, meshes[p], so_far[p]) for p in picks if p != s][: args.learned_consensus]
             auto[s] = align.learned_consensus_rotation(meshes[s], refs, model)
+            print(f"  {s}: {auto[s].method} confidence {auto[s].confidence:.2f}", flush=True)
+            jax.clear_caches()  # each new pair of mesh sizes compiles anew; keep memory flat
     secs = (time.perf_counter() - t0) / len(shapes)
     geo = {s: align.geometric_rotation(m) for s, m in meshes.items()}
     if args.write:
@@ -124,8 +129,9 @@ for name in args.datasets:
                          + (", half-turn checked by the learned energy)" if args.flip_check else ")")
                          if args.learned else "")
                       + (f"; then, for each shape, the axiomatic fit and the learned pass against "
-                         f"{args.learned_consensus} other shapes as aligned so far, combined by "
-                         "rotation consensus (align.learned_consensus_rotation)"
+                         f"the {args.learned_consensus} shapes the previous pass was most confident of, "
+                         "each estimate and its half turn scored by the mean learned energy "
+                         "against them (align.learned_consensus_rotation)"
                          if args.learned_consensus else ""),
             "command": " ".join(["python benchmarks/alignment.py"] + sys.argv[1:]), "date": time.strftime("%Y-%m-%d"),
             "ground_truth_used": False})

@@ -253,21 +253,58 @@ def learned_rotation(mesh: Mesh, alignment: Alignment, reference: Mesh,
     return Alignment(best.rotation, confidence, method)
 
 
+def learned_energies(mesh: Mesh, rotations: list[np.ndarray],
+                     references: list[tuple[str, Mesh, Alignment]], model,
+                     cache_dir=None) -> np.ndarray:
+    """(len(rotations), len(references)) unsupervised energies E1 + E2 + E3
+    (`pipeline.fmap_energy`) of the learned maps between `mesh` turned by each rotation and
+    each aligned reference. The shape is decomposed once; each rotation costs one feature
+    pass. model: (params, ExperimentConfig)."""
+    from fmapjax.data.prepare import prepare_shape, turned
+    from fmapjax.pipeline import fmap_energy, sampled_projection
+
+    params, cfg = model
+    k = cfg.data.k
+    refs = [prepare_shape(name, ref, a, cfg.data, cache_dir) for name, ref, a in references]
+    A_refs = [sampled_projection(cfg.net, params, r, k) for r in refs]
+    start = prepare_shape("shape", mesh, IDENTITY, cfg.data, cache_dir)
+    out = np.zeros((len(rotations), len(refs)))
+    for i, R in enumerate(rotations):
+        shape = turned(start, R)
+        A = sampled_projection(cfg.net, params, shape, k)
+        out[i] = [fmap_energy(A_ref, ref, A, shape, cfg.eval.mask, cfg.eval.alpha)
+                  for A_ref, ref in zip(A_refs, refs)]
+    return out
+
+
 def learned_consensus_rotation(mesh: Mesh, references: list[tuple[str, Mesh, Alignment]],
-                               model, cache_dir=None) -> Alignment:
-    """`reference_rotation` then `learned_rotation` against each aligned reference, combined
-    by `consensus`. Each estimate starts from the intrinsic axiomatic map, so it does not
-    depend on how the shape is turned; a reference that maps it flipped or in a bad pose is
-    outvoted. On SCAPE_a it put a kneeling pose 9° off, where the learned pass from the
-    chained file had left it 87° off (docs/RESULTS.md). Confidence: the share of references
-    that agree within 20°."""
+                               model, cache_dir=None, tolerance: float = 20.0) -> Alignment:
+    """`reference_rotation` then `learned_rotation` against each aligned reference; each
+    estimate and its half turn about up are scored by their mean learned energy against all
+    the references (`learned_energies`). The lowest wins, averaged (chordal mean) with the
+    candidates within `tolerance` degrees of it.
+
+    Why: each estimate starts from the intrinsic axiomatic map, so it does not depend on
+    how the shape is turned, but a reference that maps the shape flipped or in a bad pose
+    gives a wrong one, and on hard poses the wrong ones can outnumber the right. The
+    energy against several references tells them apart where one reference's energy does
+    not (docs/RESULTS.md). Confidence: 1 − E_best / E_rival, E_rival the lowest energy of a
+    candidate more than 30° from the winner (0: no margin).
+    """
     found = []
     for name, ref, a in references:
         start = reference_rotation(mesh, ref, a, name, cache_dir)
-        found.append(learned_rotation(mesh, start, ref, a, model, name, cache_dir=cache_dir))
-    R, agreement = consensus([f.rotation for f in found])
+        found.append(learned_rotation(mesh, start, ref, a, model, name,
+                                      cache_dir=cache_dir).rotation)
+    candidates = found + [HALF_TURN @ R for R in found]
+    energy = learned_energies(mesh, candidates, references, model, cache_dir).mean(1)
+    best = candidates[int(energy.argmin())]
+    off = np.array([rotation_angle(R @ best.T) for R in candidates])
+    R, _ = consensus([R for R, d in zip(candidates, off) if d <= tolerance], tolerance)
+    rivals = energy[off > 30.0]
+    confidence = 1.0 - energy.min() / rivals.min() if len(rivals) else 0.0
     names = ",".join(name for name, _, _ in references)
-    return Alignment(R, agreement, f"learned-consensus:{names}")
+    return Alignment(R, float(np.clip(confidence, 0.0, 1.0)), f"learned-consensus:{names}")
 
 
 def rotation_angle(R: np.ndarray) -> float:

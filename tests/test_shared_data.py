@@ -137,20 +137,21 @@ def test_align_cli_learned_refines_a_twisted_pose(data_root, tmp_path, capsys):
     assert _facing_error(data_root, "tr_reg_098", a, ref, ref_vts) < 10.0
 
 
-def test_learned_consensus_aligns_a_kneeling_scape_pose(data_root, tmp_path):
-    # SCAPE_a mesh070 kneels: the learned pass against the chain's reference (mesh052, a
-    # squat) turned it ~88° away; the consensus over five other shapes does not.
+def test_learned_consensus_unflips_a_bent_over_scape_pose(data_root, tmp_path):
+    # SCAPE_a mesh055 bends far forward: the axiomatic chain left it turned 176°, and the
+    # learned pass against one reference kept it there. Scoring each partner's estimate and
+    # its half turn by the energy against all five partners does not.
     from fmapjax import align, pretrained
     from fmapjax.data import datasets, prepare
 
     table = align.load_alignments(prepare.alignment_file("SCAPE_a"))
-    mesh = datasets.load_shape("SCAPE_a", "mesh070", data_root)
+    mesh = datasets.load_shape("SCAPE_a", "mesh055", data_root)
     refs = [(n, datasets.load_shape("SCAPE_a", n, data_root), table[n])
-            for n in ("mesh052", "mesh055", "mesh059", "mesh063", "mesh067")]
+            for n in ("mesh061", "mesh064", "mesh063", "mesh053", "mesh071")]
     a = align.learned_consensus_rotation(mesh, refs, pretrained.load(), cache_dir=tmp_path)
     assert a.method.startswith("learned-consensus:")
-    ref = align.apply(refs[0][1], table["mesh052"])
+    ref = align.apply(datasets.load_shape("SCAPE_a", "mesh052", data_root), table["mesh052"])
     ref_vts = datasets.load_vts("SCAPE_a", "mesh052", ref.n_vertices, data_root)
-    vts = datasets.load_vts("SCAPE_a", "mesh070", mesh.n_vertices, data_root)
+    vts = datasets.load_vts("SCAPE_a", "mesh055", mesh.n_vertices, data_root)
     R = align.kabsch(align.apply(mesh, a).vertices[vts], ref.vertices[ref_vts])
     assert align.rotation_angle(R) < 30.0
