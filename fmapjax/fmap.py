@@ -157,7 +157,7 @@ def solve_quadratic(A, B, mask=None, alpha=0.0, ops1=None, ops2=None, beta=0.0):
 
 
 @functools.partial(jax.jit, static_argnames=("chunk",))
-def nn_query(x: jax.Array, y: jax.Array, chunk: int = 256) -> jax.Array:
+def nn_query(x: jax.Array, y: jax.Array, chunk: int = 1024) -> jax.Array:
     """(m,) index of the nearest row of x (n, k) for each row of y (m, k), Euclidean; the
     lowest index among equally near rows.
 
@@ -175,7 +175,7 @@ def nn_query(x: jax.Array, y: jax.Array, chunk: int = 256) -> jax.Array:
     def one(yc):
         d = xx[None, :] + yc @ xt
         # Two plain min-reductions vectorise on XLA:CPU where argmin's (value, index)
-        # reduction does not: 1.8x faster for a whole ZoomOut (benchmarks/RESULTS.md).
+        # reduction does not: a FAUST_r ZoomOut ran 1.65x faster (benchmarks/RESULTS.md).
         hit = d == d.min(axis=1, keepdims=True)
         return jnp.where(hit, rows[None, :], n).min(axis=1)
 
@@ -183,9 +183,9 @@ def nn_query(x: jax.Array, y: jax.Array, chunk: int = 256) -> jax.Array:
 
 
 def default_chunk(n1: int) -> int:
-    """Query rows per chunk so one chunk's distance block (chunk, n1) stays near 1 MB of
-    float32, in cache while it is reduced."""
-    return int(max(16, min(4096, 2 ** 18 // max(n1, 1))))
+    """Query rows per chunk so one chunk's distance block (chunk, n1) stays near 16 MB of
+    float32: fastest on a FAUST_r ZoomOut among 0.1–40 MB blocks (benchmarks/RESULTS.md)."""
+    return int(max(64, min(4096, 2 ** 22 // max(n1, 1))))
 
 
 def to_p2p(C12: jax.Array, evecs1: jax.Array, evecs2: jax.Array) -> jax.Array:

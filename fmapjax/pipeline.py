@@ -30,7 +30,7 @@ class AxiomaticConfig:
     """
 
     k: int = 30
-    k_descr: int = 100
+    k_descr: int = 128
     n_descr: int = 100
     descr_step: int = 2
     w_descr: float = 1.0

@@ -206,19 +206,3 @@ def test_regularised_inference_solve_beats_lstsq(limb_pair):
     np.testing.assert_allclose(pipeline.match_features(f1, sp1, f2, sp2, 20, "none")[0],
                                fmap.solve(A, B), rtol=1e-4, atol=1e-4)
     assert err["resolvent"] < 0.4 * err["none"], err
-
-
-def test_set_abstraction_mlp_on_points_equals_grouping_first():
-    rng = np.random.default_rng(3)
-    pts = jnp.asarray(rng.normal(size=(2, 60, 3)), jnp.float32)
-    feats = jnp.asarray(rng.normal(size=(2, 60, 5)), jnp.float32)
-    group = jnp.asarray(rng.integers(0, 60, size=(2, 10, 4)), jnp.int32)
-    centres = pts[:, :10]
-    grouped = jnp.concatenate([P.gather_points(pts, group) - centres[:, :, None],
-                               P.gather_points(feats, group)], -1)
-    mlp = P.SharedMLP((8, 6))
-    params = mlp.init(jax.random.PRNGKey(1), grouped)
-    want = mlp.apply(params, grouped)
-    got = mlp.apply(params, jnp.concatenate([pts, feats], -1), False, group, centres)
-    assert got.shape == (2, 10, 4, 6)
-    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5)

@@ -101,37 +101,16 @@ class Norm(nn.Module):
         raise ValueError(f"norm={self.kind!r}: use 'affine', 'batch' or 'none'")
 
 
-def gather_points(values: jax.Array, idx: jax.Array) -> jax.Array:
-    """values (B, n, c) at idx (B, ...) → (B, ..., c)."""
-    return jax.vmap(lambda a, i: a[i])(values, idx)
-
-
 class SharedMLP(nn.Module):
-    """Dense (no bias, He-normal) → Norm → ReLU per layer, on the last axis.
-
-    Called as `mlp(x)` on grouped inputs x (..., c), or as `mlp(points, train, group,
-    centres)` for a set-abstraction layer: points (B, n, c) per-point [xyz, features],
-    group (B, s, ns) indices, centres (B, s, 3); the result is that of grouping
-    [xyz_j − centre, features_j] first, (B, s, ns, widths[-1]).
-    """
+    """Dense (no bias, He-normal) → Norm → ReLU per layer, on the last axis."""
 
     widths: Sequence[int]
     norm: str = "affine"
 
     @nn.compact
-    def __call__(self, x, train: bool = False, group=None, centres=None):
-        for i, w in enumerate(self.widths):
-            dense = nn.Dense(w, use_bias=False, kernel_init=nn.initializers.he_normal())
-            if i == 0 and group is not None:
-                # The first layer is linear: W [x_j − c, f_j] = W [x_j, f_j] − W [c, 0].
-                # Applied to the n points before grouping, it takes n·c·w multiply-adds
-                # instead of s·ns·c·w (8x fewer in layers 2-4 of the default network), and
-                # the gather (and its gradient's scatter-add) moves w channels, not c.
-                pad = jnp.zeros(centres.shape[:-1] + (x.shape[-1] - 3,), x.dtype)
-                x = gather_points(dense(x), group) - \
-                    dense(jnp.concatenate([centres, pad], -1))[:, :, None, :]
-            else:
-                x = dense(x)
+    def __call__(self, x, train: bool = False):
+        for w in self.widths:
+            x = nn.Dense(w, use_bias=False, kernel_init=nn.initializers.he_normal())(x)
             x = nn.relu(Norm(self.norm)(x, train))
         return x
 
@@ -158,9 +137,6 @@ class PointNet2(nn.Module):
     @nn.compact
     def __call__(self, xyz: jax.Array, train: bool = False, rng: jax.Array | None = None):
         cfg = self.config
-        # Centred, so that the first layers' W x_j − W c (SharedMLP) loses no precision
-        # to a large offset; the network only sees relative positions either way.
-        xyz = xyz - xyz.mean(axis=1, keepdims=True)
         levels = [(xyz, None)]
         for li in range(len(cfg.npoint)):
             pts, feats = levels[-1]
@@ -173,8 +149,11 @@ class PointNet2(nn.Module):
             centres = jnp.take_along_axis(pts, fps[..., None], axis=1)  # (B, s, 3)
             group = jax.vmap(ball_query, in_axes=(0, 0, None, None))(
                 pts, centres, cfg.radius[li], cfg.nsample[li])  # (B, s, ns)
-            inputs = pts if feats is None else jnp.concatenate([pts, feats], -1)
-            new = SharedMLP(cfg.sa_mlp[li], cfg.norm)(inputs, train, group, centres).max(axis=2)
+            gather = jax.vmap(lambda a, i: a[i])
+            grouped = gather(pts, group) - centres[:, :, None, :]  # relative xyz
+            if feats is not None:
+                grouped = jnp.concatenate([grouped, gather(feats, group)], -1)
+            new = SharedMLP(cfg.sa_mlp[li], cfg.norm)(grouped, train).max(axis=2)
             levels.append((centres, new))
 
         feats = levels[-1][1]
@@ -182,7 +161,7 @@ class PointNet2(nn.Module):
             dense_xyz, skip = levels[-2 - li]
             sparse_xyz = levels[-1 - li][0]
             idx, w = jax.vmap(three_nn_weights)(dense_xyz, sparse_xyz)
-            interp = (gather_points(feats, idx) * w[..., None]).sum(2)
+            interp = (jax.vmap(lambda a, i: a[i])(feats, idx) * w[..., None]).sum(2)
             if skip is not None:
                 interp = jnp.concatenate([interp, skip], -1)
             feats = SharedMLP(widths, cfg.norm)(interp, train)
