@@ -15,6 +15,11 @@ Otherwise, at the latest checkpoint with the run's inference settings: (a) shape
 rotation in SO(3), then aligned automatically (axiomatic map to tr_reg_000 + robust Kabsch +
 toe vote; with --learned-align, then `align.learned_rotation` with this model). Ground truth is read only to score the maps. Test pairs: the same seeded subset
 as axiomatic_faust.py.
+
+--dataset SCAPE_a: the model on all 45 pairs of SCAPE_a's test split (F on S), and (c)
+aligns each randomly rotated shape by `align.learned_consensus_rotation` against the 5
+shapes the shipped SCAPE_a file is most confident of (the rule the file was made with,
+applied to the file itself).
 """
 import argparse
 import sys
@@ -26,6 +31,7 @@ import common  # noqa: E402
 
 ap = argparse.ArgumentParser()
 ap.add_argument("run_dir")
+ap.add_argument("--dataset", choices=["FAUST_r", "SCAPE_a"], default="FAUST_r")
 ap.add_argument("--pairs", type=int, default=40)
 ap.add_argument("--seed", type=int, default=0)
 ap.add_argument("--split", choices=["test", "train"], default="test")
@@ -51,20 +57,25 @@ from fmapjax.data import datasets as D, prepare  # noqa: E402
 
 root = common.data_root()
 rng = np.random.default_rng(args.seed)
-ids = range(80, 100) if args.split == "test" else range(80)
-all_pairs = [(i, j) for i in ids for j in ids if i < j]
-pairs = [all_pairs[t] for t in sorted(rng.choice(len(all_pairs), args.pairs, replace=False))]
-names = sorted({f"tr_reg_{i:03d}" for p in pairs for i in p})
+if args.dataset == "FAUST_r":
+    ids = [f"tr_reg_{i:03d}" for i in (range(80, 100) if args.split == "test" else range(80))]
+    all_pairs = [(a, b) for a in ids for b in ids if a < b]
+    pairs = [all_pairs[t] for t in sorted(rng.choice(len(all_pairs), args.pairs, replace=False))]
+else:
+    ids = D.shape_names(args.dataset, args.split, root)
+    pairs = [(a, b) for a in ids for b in ids if a < b]
+names = sorted({n for p in pairs for n in p})
 params, cfg = train.load_params(args.run_dir)
 data = cfg.data
-raw = {n: D.load_shape("FAUST_r", n, root) for n in names}
-vts = {n: D.load_vts("FAUST_r", n, raw[n].n_vertices, root) for n in names}
+raw = {n: D.load_shape(args.dataset, n, root) for n in names}
+vts = {n: D.load_vts(args.dataset, n, raw[n].n_vertices, root) for n in names}
 # Geodesics do not change under the rotations compared below: one matrix per shape, read once
 # (a rotated copy would otherwise hash to a new cache entry and be recomputed).
 dists = {n: geodesics.distance_matrix(M.normalise(raw[n])) for n in names}
 run_al = Path(args.run_dir) / "alignments.json"
-stored_al = align.load_alignments(args.alignments or
-                                  (run_al if run_al.is_file() else prepare.alignment_file("FAUST_r")))
+if args.dataset != "FAUST_r" or not run_al.is_file():
+    run_al = prepare.alignment_file(args.dataset)
+stored_al = align.load_alignments(args.alignments or run_al)
 
 
 def prepared(alignments):
@@ -82,7 +93,7 @@ def score(shapes, p, orders=None, mask=None, alphas=None):
     alphas = alphas or [cfg.eval.alpha]
     errs = []
     for i, j in pairs:
-        a, b = shapes[f"tr_reg_{i:03d}"], shapes[f"tr_reg_{j:03d}"]
+        a, b = shapes[i], shapes[j]
         d = dists[a.name]
         row = []
         for alpha in alphas:
@@ -99,7 +110,7 @@ init = train.init_state(cfg.net, __import__("optax").adam(1e-4),
                         __import__("jax").random.PRNGKey(cfg.train.seed), cfg.data.n_points)
 if args.inference:
     alphas = [0.3, 1.0, 3.0, 10.0]
-    print(f"{len(pairs)} FAUST_r {args.split} pairs (seed {args.seed}), {args.run_dir}, "
+    print(f"{len(pairs)} {args.dataset} {args.split} pairs (seed {args.seed}), {args.run_dir}, "
           f"{common.machine()}; mean / median error before ZoomOut")
     print("| network | vertex order | fmap solve | mean | median |\n|---|---|---|---|---|")
     for label, p in (("trained", params), ("untrained", init.params)):
@@ -124,18 +135,25 @@ if args.curve:
 ea = score(prepared({n: align.IDENTITY for n in names}), params)
 eb = score(aligned, params)
 ref = D.load_shape("FAUST_r", "tr_reg_000", root)
+partners = sorted(stored_al, key=lambda n: -stored_al[n].confidence)[:6]
 rot_rng = np.random.default_rng(1)
 turned = {}
 for n in names:
     Q = M.random_rotation(rot_rng)
     m = M.rotate(raw[n], Q)
+    if args.dataset == "SCAPE_a":
+        refs = [(p, D.load_shape(args.dataset, p, root), stored_al[p]) for p in partners if p != n]
+        a = align.learned_consensus_rotation(m, refs[:5], (params, cfg))
+        turned[n] = prepare.prepare_shape(n, m, a, data)
+        __import__("jax").clear_caches()  # each new pair of mesh sizes compiles anew
+        continue
     a = align.reference_rotation(m, ref, align.IDENTITY, "FAUST_r/tr_reg_000")
     if args.learned_align:
         a = align.learned_rotation(m, a, ref, align.IDENTITY, (params, cfg),
                                    "FAUST_r/tr_reg_000", flip_check=True)
     turned[n] = prepare.prepare_shape(n, m, a, data)
 ec = score(turned, params)
-print(f"\n{len(pairs)} FAUST_r test pairs (seed {args.seed}), {args.run_dir} step "
+print(f"\n{len(pairs)} {args.dataset} {args.split} pairs (seed {args.seed}), {args.run_dir} step "
       f"{cfg.train.steps}, {common.machine()}")
 print("| shapes | mean error | median |\n|---|---|---|")
 for label, e in (("(a) as stored", ea), ("(b) automatically aligned", eb),

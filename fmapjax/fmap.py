@@ -156,8 +156,8 @@ def solve_quadratic(A, B, mask=None, alpha=0.0, ops1=None, ops2=None, beta=0.0):
 # Point-to-point maps
 
 
-@functools.partial(jax.jit, static_argnames=("chunk",))
-def nn_query(x: jax.Array, y: jax.Array, chunk: int = 1024) -> jax.Array:
+@functools.partial(jax.jit, static_argnames=("chunk", "block"))
+def nn_query(x: jax.Array, y: jax.Array, chunk: int = 1024, block: int = 128) -> jax.Array:
     """(m,) index of the nearest row of x (n, k) for each row of y (m, k), Euclidean; the
     lowest index among equally near rows.
 
@@ -168,24 +168,32 @@ def nn_query(x: jax.Array, y: jax.Array, chunk: int = 1024) -> jax.Array:
     n_chunks = -(-m // min(chunk, m))
     size = -(-m // n_chunks)
     yp = jnp.pad(y, ((0, n_chunks * size - m), (0, 0))).reshape(n_chunks, size, y.shape[1])
-    xx = (x * x).sum(1)
-    xt = -2.0 * x.T
-    rows = jnp.arange(n, dtype=jnp.int32)
+    nb = -(-n // block)  # x's rows in nb blocks; padded rows are infinitely far
+    xx = jnp.pad((x * x).sum(1), (0, nb * block - n), constant_values=jnp.inf)
+    xx = xx.reshape(nb, block)
+    xt = jnp.pad(-2.0 * x.T, ((0, 0), (0, nb * block - n)))
 
     def one(yc):
-        d = xx[None, :] + yc @ xt
-        # Two plain min-reductions vectorise on XLA:CPU where argmin's (value, index)
-        # reduction does not: a FAUST_r ZoomOut ran 1.65x faster (benchmarks/RESULTS.md).
-        hit = d == d.min(axis=1, keepdims=True)
-        return jnp.where(hit, rows[None, :], n).min(axis=1)
+        # XLA:CPU vectorises plain min-reductions but not argmin's (value, index) pair. So:
+        # the minimum of each block and overall in one fused pass over the distances, the
+        # lowest block holding it, then the lowest index within that block's `block`
+        # values. A FAUST_r ZoomOut ran 2.3x faster than with argmin (benchmarks/RESULTS.md).
+        xy = (yc @ xt).reshape(-1, nb, block)
+        block_min = (xx[None] + xy).min(axis=2)
+        best = block_min.min(axis=1, keepdims=True)
+        b = jnp.where(block_min == best, jnp.arange(nb, dtype=jnp.int32), nb).min(axis=1)
+        d = jnp.take_along_axis(xy, b[:, None, None], axis=1)[:, 0] + xx[b]
+        i = jnp.where(d == best, jnp.arange(block, dtype=jnp.int32), block).min(axis=1)
+        return b * block + i
 
     return jax.lax.map(one, yp).reshape(-1)[:m]
 
 
 def default_chunk(n1: int) -> int:
-    """Query rows per chunk so one chunk's distance block (chunk, n1) stays near 16 MB of
-    float32: fastest on a FAUST_r ZoomOut among 0.1–40 MB blocks (benchmarks/RESULTS.md)."""
-    return int(max(64, min(4096, 2 ** 22 // max(n1, 1))))
+    """Query rows per chunk so one chunk's distance block (chunk, n1) stays near 8 MB of
+    float32: on a FAUST_r ZoomOut (n1 ≈ 5000), 256–1024 rows ran within 2% of each other
+    and 2048 rows 10% slower (benchmarks/RESULTS.md)."""
+    return int(max(64, min(4096, 2 ** 21 // max(n1, 1))))
 
 
 def to_p2p(C12: jax.Array, evecs1: jax.Array, evecs2: jax.Array) -> jax.Array:
