@@ -22,7 +22,7 @@ import numpy as np
 from fmapjax.errors import InputError
 
 
-def _check_finite(name: str, x) -> None:
+def check_finite(name: str, x) -> None:
     """Raise on NaN/inf in a concrete array; tracers (inside jit/grad) pass unchecked."""
     if isinstance(x, jax.core.Tracer):
         return
@@ -41,15 +41,15 @@ def project(evecs_trans: jax.Array, feats: jax.Array, k: int | None = None) -> j
     if evecs_trans.shape[1] != feats.shape[0]:
         raise InputError(f"evecs_trans has {evecs_trans.shape[1]} points but feats has "
                          f"{feats.shape[0]}")
-    _check_finite("feats", feats)
+    check_finite("feats", feats)
     return evecs_trans[:kk] @ feats
 
 
 def _check_pair(A, B):
     if A.ndim != 2 or B.ndim != 2 or A.shape[1] != B.shape[1]:
         raise InputError(f"A (k1, d) and B (k2, d) must share d, got {A.shape} and {B.shape}")
-    _check_finite("A", A)
-    _check_finite("B", B)
+    check_finite("A", A)
+    check_finite("B", B)
 
 
 def solve(A: jax.Array, B: jax.Array) -> jax.Array:
@@ -205,6 +205,7 @@ def to_p2p(C12: jax.Array, evecs1: jax.Array, evecs2: jax.Array) -> jax.Array:
     if k1 > evecs1.shape[1] or k2 > evecs2.shape[1]:
         raise InputError(f"C12 {C12.shape} needs at least {k1} and {k2} eigenvectors, "
                          f"got {evecs1.shape[1]} and {evecs2.shape[1]}")
+    check_finite("C12", C12)  # a NaN row would have no nearest neighbour
     emb1 = evecs1[:, :k1] @ C12.T
     return nn_query(emb1, evecs2[:, :k2], chunk=default_chunk(evecs1.shape[0]))
 

@@ -13,7 +13,7 @@ import functools
 import jax
 
 from fmapjax.errors import InputError
-from fmapjax.fmap import default_chunk, from_p2p, nn_query
+from fmapjax.fmap import check_finite, default_chunk, from_p2p, nn_query
 
 
 @functools.partial(jax.jit, static_argnames=("k_final", "step", "chunk"))
@@ -39,6 +39,7 @@ def zoomout(C12: jax.Array, evecs1: jax.Array, evecs2: jax.Array, evecs_trans2: 
         raise InputError(f"zoomout needs a square C12, got {C12.shape}")
     if k_final < k0 or step < 1:
         raise InputError(f"need k_final ≥ {k0} and step ≥ 1, got {k_final}, {step}")
+    check_finite("C12", C12)
     if min(evecs1.shape[1], evecs2.shape[1], evecs_trans2.shape[0]) < k_final:
         raise InputError(f"k_final={k_final} is larger than the bases "
                          f"({evecs1.shape[1]}, {evecs2.shape[1]} eigenvectors)")

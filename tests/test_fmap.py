@@ -189,6 +189,11 @@ def test_input_errors(rng):
         fmap.to_p2p(jnp.eye(30), jnp.ones((50, 20)), jnp.ones((40, 30)))
     with pytest.raises(InputError, match="larger than the bases"):
         zoomout.zoomout(jnp.eye(10), jnp.ones((50, 20)), jnp.ones((40, 20)), jnp.ones((20, 40)), 30)
+    bad = jnp.eye(10).at[3, 3].set(jnp.nan)
+    with pytest.raises(InputError, match="C12 contains NaN"):
+        fmap.to_p2p(bad, jnp.ones((50, 20)), jnp.ones((40, 20)))
+    with pytest.raises(InputError, match="C12 contains NaN"):
+        zoomout.zoomout(bad, jnp.ones((50, 20)), jnp.ones((40, 20)), jnp.ones((20, 40)), 20)
 
 
 def test_penalised_solve_is_scale_free_and_reduces_to_its_parts(rng):
