@@ -5,8 +5,9 @@ layers, four feature-propagation (FP) layers, two residual 128→128 blocks, 128
 per point. Radii are absolute: the defaults expect shapes of height ≈ 1 (FAUST_r as
 stored; the loaders scale other data to it).
 
-Sampling and grouping are pure JAX with static shapes (`lax` loops, scatters), written for
-one cloud and `vmap`ped over the batch; the MLPs see (batch, ..., channels) arrays.
+Sampling and grouping are pure JAX with static shapes (`lax` loops, binary searches),
+written for one cloud and `vmap`ped over the batch; the MLPs see (batch, ..., channels)
+arrays.
 """
 
 from __future__ import annotations
@@ -26,12 +27,16 @@ import jax.numpy as jnp
 def farthest_point_sampling(xyz: jax.Array, npoint: int, start: int | jax.Array = 0):
     """(npoint,) indices into xyz (n, 3): greedy farthest points from index `start`."""
     n = xyz.shape[0]
+    rows = jnp.arange(n, dtype=jnp.int32)
 
     def body(i, carry):
         idx, dist = carry
         last = xyz[idx[i - 1]]
         dist = jnp.minimum(dist, ((xyz - last) ** 2).sum(1))
-        return idx.at[i].set(jnp.argmax(dist).astype(idx.dtype)), dist
+        # argmax as max, then the lowest index at it: XLA:CPU vectorises these two plain
+        # reductions but not argmax's (value, index) pair (2x faster FPS on 8 x 1024).
+        far = jnp.where(dist == dist.max(), rows, n).min()
+        return idx.at[i].set(far), dist
 
     idx = jnp.zeros(npoint, jnp.int32).at[0].set(start)
     idx, _ = jax.lax.fori_loop(1, npoint, body, (idx, jnp.full(n, jnp.inf, xyz.dtype)))
@@ -49,16 +54,15 @@ def ball_query(xyz: jax.Array, centres: jax.Array, radius: float, nsample: int):
     """(s, nsample) indices: for each centre (s, 3) the first `nsample` points of xyz (n, 3)
     in index order within `radius`, padded with the first hit. A centre drawn from xyz
     always finds itself (distances are exact at zero)."""
-    n, s = xyz.shape[0], centres.shape[0]
+    n = xyz.shape[0]
     inside = square_distances(centres, xyz) <= radius ** 2
-    # The j-th hit of a row (in index order) is where the running count of hits reaches
-    # j + 1: scatter each hit's index into that slot (slot nsample collects the rest and is
-    # dropped). Several times faster on CPU than a top_k over the masked indices.
+    # The j-th hit of a row (in index order) is where the running count of hits first
+    # reaches j: a binary search in the (nondecreasing) count, n where there is none.
+    # Faster on CPU than scattering each hit into its slot, and than a top_k.
     count = jnp.cumsum(inside, axis=1, dtype=jnp.int32)
-    slot = jnp.where(inside & (count <= nsample), count - 1, nsample)
-    rows = jnp.broadcast_to(jnp.arange(s)[:, None], (s, n))
-    cols = jnp.broadcast_to(jnp.arange(n, dtype=jnp.int32)[None, :], (s, n))
-    first = jnp.full((s, nsample + 1), n, jnp.int32).at[rows, slot].set(cols)[:, :nsample]
+    want = jnp.arange(1, nsample + 1, dtype=jnp.int32)
+    first = jax.vmap(lambda c: jnp.searchsorted(c, want, side="left"))(count)
+    first = first.astype(jnp.int32)
     return jnp.where(first == n, first[:, :1], first)
 
 
