@@ -13,6 +13,9 @@ Two methods, composable:
   recovers any rotation in SO(3).
 - `learned_rotation` (refinement): the same fit on the map of a trained network, which is
   good on the whole body, so it removes the torso bias of the axiomatic fit on twisted poses.
+- `learned_consensus_rotation` (several references): the axiomatic fit and learned pass
+  against each, the estimates and their half turns scored by the learned energy against
+  all of them; outvotes a reference that maps the shape flipped or in a bad pose.
 
 `Alignment` carries the rotation, a confidence in [0, 1] and how it was obtained; applying
 one rotates about the area-weighted centroid and leaves the centroid in place.
