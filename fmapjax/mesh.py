@@ -72,7 +72,8 @@ def edges(faces: np.ndarray) -> np.ndarray:
 def nonmanifold_edge_count(faces: np.ndarray) -> int:
     """Number of undirected edges shared by more than two faces."""
     e = np.sort(edges(faces), axis=1)
-    _, counts = np.unique(e, axis=0, return_counts=True)
+    # one int64 key per edge: a 1-D unique is ~10x faster than unique rows (axis=0)
+    _, counts = np.unique(e[:, 0] * (int(faces.max()) + 1) + e[:, 1], return_counts=True)
     return int((counts > 2).sum())
 
 
