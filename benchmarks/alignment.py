@@ -32,8 +32,9 @@ ap.add_argument("--learned", action="store_true",
                 help="last pass: refine each shape with the shipped model (align.learned_rotation) "
                      "against the dataset's reference")
 ap.add_argument("--learned-consensus", type=int, default=0, metavar="K",
-                help="last pass: each shape against K other shapes as aligned so far, each by "
-                     "the axiomatic fit + learned pass, combined by rotation consensus")
+                help="last pass: each shape against the K other shapes aligned most confidently "
+                     "so far, by the axiomatic fit + learned pass, scored by the learned energy "
+                     "(align.learned_consensus_rotation)")
 ap.add_argument("--flip-check", action="store_true",
                 help="with --learned: also refine from the half turn, keep the lower energy")
 args = ap.parse_args()
@@ -105,10 +106,9 @@ for name in args.datasets:
 
         model = pretrained.load()
         so_far = dict(auto)
-        # partners: the shapes the previous pass was most confident about
-        picks = sorted(shapes, key=lambda s: -so_far[s].confidence)[: args.learned_consensus + 1]
         for s in shapes:
-            refs = [(p, meshes[p], so_far[p]) for p in picks if p != s][: args.learned_consensus]
+            refs = [(p, meshes[p], so_far[p])
+                    for p in align.confident_partners(so_far, s, args.learned_consensus)]
             auto[s] = align.learned_consensus_rotation(meshes[s], refs, model)
             print(f"  {s}: {auto[s].method} confidence {auto[s].confidence:.2f}", flush=True)
             jax.clear_caches()  # each new pair of mesh sizes compiles anew; keep memory flat

@@ -49,6 +49,7 @@ ap.add_argument("--learned-align", action="store_true",
 args = ap.parse_args()
 warnings.simplefilter("ignore")
 
+import jax  # noqa: E402
 import numpy as np  # noqa: E402
 import orbax.checkpoint as ocp  # noqa: E402
 
@@ -107,7 +108,7 @@ def score(shapes, p, orders=None, mask=None, alphas=None):
 
 aligned = prepared(stored_al)
 init = train.init_state(cfg.net, __import__("optax").adam(1e-4),
-                        __import__("jax").random.PRNGKey(cfg.train.seed), cfg.data.n_points)
+                        jax.random.PRNGKey(cfg.train.seed), cfg.data.n_points)
 if args.inference:
     alphas = [0.3, 1.0, 3.0, 10.0]
     print(f"{len(pairs)} {args.dataset} {args.split} pairs (seed {args.seed}), {args.run_dir}, "
@@ -135,22 +136,21 @@ if args.curve:
 ea = score(prepared({n: align.IDENTITY for n in names}), params)
 eb = score(aligned, params)
 ref = D.load_shape("FAUST_r", "tr_reg_000", root)
-partners = sorted(stored_al, key=lambda n: -stored_al[n].confidence)[:6]
 rot_rng = np.random.default_rng(1)
 turned = {}
 for n in names:
     Q = M.random_rotation(rot_rng)
     m = M.rotate(raw[n], Q)
     if args.dataset == "SCAPE_a":
-        refs = [(p, D.load_shape(args.dataset, p, root), stored_al[p]) for p in partners if p != n]
-        a = align.learned_consensus_rotation(m, refs[:5], (params, cfg))
-        turned[n] = prepare.prepare_shape(n, m, a, data)
-        __import__("jax").clear_caches()  # each new pair of mesh sizes compiles anew
-        continue
-    a = align.reference_rotation(m, ref, align.IDENTITY, "FAUST_r/tr_reg_000")
-    if args.learned_align:
-        a = align.learned_rotation(m, a, ref, align.IDENTITY, (params, cfg),
-                                   "FAUST_r/tr_reg_000", flip_check=True)
+        refs = [(p, D.load_shape(args.dataset, p, root), stored_al[p])
+                for p in align.confident_partners(stored_al, n, 5)]
+        a = align.learned_consensus_rotation(m, refs, (params, cfg))
+        jax.clear_caches()  # each new pair of mesh sizes compiles anew
+    else:
+        a = align.reference_rotation(m, ref, align.IDENTITY, "FAUST_r/tr_reg_000")
+        if args.learned_align:
+            a = align.learned_rotation(m, a, ref, align.IDENTITY, (params, cfg),
+                                       "FAUST_r/tr_reg_000", flip_check=True)
     turned[n] = prepare.prepare_shape(n, m, a, data)
 ec = score(turned, params)
 print(f"\n{len(pairs)} {args.dataset} {args.split} pairs (seed {args.seed}), {args.run_dir} step "

@@ -284,8 +284,8 @@ def learned_consensus_rotation(mesh: Mesh, references: list[tuple[str, Mesh, Ali
                                model, cache_dir=None, tolerance: float = 20.0) -> Alignment:
     """`reference_rotation` then `learned_rotation` against each aligned reference; each
     estimate and its half turn about up are scored by their mean learned energy against all
-    the references (`learned_energies`). The lowest wins, averaged (chordal mean) with the
-    candidates within `tolerance` degrees of it.
+    the references (`learned_energies`). The lowest wins; the result is `consensus` over the
+    candidates within `tolerance` degrees of it (their medoid's chordal mean).
 
     Why: each estimate starts from the intrinsic axiomatic map, so it does not depend on
     how the shape is turned, but a reference that maps the shape flipped or in a bad pose
@@ -308,6 +308,13 @@ def learned_consensus_rotation(mesh: Mesh, references: list[tuple[str, Mesh, Ali
     confidence = 1.0 - energy.min() / rivals.min() if len(rivals) else 0.0
     names = ",".join(name for name, _, _ in references)
     return Alignment(R, float(np.clip(confidence, 0.0, 1.0)), f"learned-consensus:{names}")
+
+
+def confident_partners(alignments: dict[str, Alignment], shape: str, k: int) -> list[str]:
+    """The `k` shapes other than `shape` whose alignments are the most confident, highest
+    first: the references `learned_consensus_rotation` is run against."""
+    ranked = sorted(alignments, key=lambda n: -alignments[n].confidence)
+    return [n for n in ranked if n != shape][:k]
 
 
 def rotation_angle(R: np.ndarray) -> float:

@@ -177,7 +177,7 @@ def nn_query(x: jax.Array, y: jax.Array, chunk: int = 1024, block: int = 128) ->
         # XLA:CPU vectorises plain min-reductions but not argmin's (value, index) pair. So:
         # the minimum of each block and overall in one fused pass over the distances, the
         # lowest block holding it, then the lowest index within that block's `block`
-        # values. A FAUST_r ZoomOut ran 2.3x faster than with argmin (benchmarks/RESULTS.md).
+        # values. A FAUST_r ZoomOut ran 2.0-2.3x faster than with argmin (benchmarks/RESULTS.md).
         xy = (yc @ xt).reshape(-1, nb, block)
         block_min = (xx[None] + xy).min(axis=2)
         best = block_min.min(axis=1, keepdims=True)
@@ -191,8 +191,8 @@ def nn_query(x: jax.Array, y: jax.Array, chunk: int = 1024, block: int = 128) ->
 
 def default_chunk(n1: int) -> int:
     """Query rows per chunk so one chunk's distance block (chunk, n1) stays near 8 MB of
-    float32: on a FAUST_r ZoomOut (n1 ≈ 5000), 256–1024 rows ran within 2% of each other
-    and 2048 rows 10% slower (benchmarks/RESULTS.md)."""
+    float32: on a FAUST_r ZoomOut (n1 ≈ 5000), chunks of 256–2048 rows ran 0.48–0.53 s,
+    the smallest and largest blocks slowest (benchmarks/RESULTS.md)."""
     return int(max(64, min(4096, 2 ** 21 // max(n1, 1))))
 
 

@@ -99,3 +99,10 @@ def test_turned_shape_equals_preparing_the_turned_mesh(reference, tmp_path, rng)
     np.testing.assert_allclose(shape.mesh.vertices, direct.mesh.vertices, atol=1e-9)
     np.testing.assert_allclose(shape.xyz, direct.xyz, atol=1e-5)
     np.testing.assert_allclose(shape.evals, direct.evals, rtol=1e-4, atol=1e-4)
+
+
+def test_confident_partners_rank_by_confidence_and_skip_the_shape():
+    table = {n: align.Alignment(np.eye(3), c, "x") for n, c in
+             (("a", 0.1), ("b", 0.9), ("c", 0.5), ("d", 0.7))}
+    assert align.confident_partners(table, "b", 2) == ["d", "c"]
+    assert align.confident_partners(table, "z", 3) == ["b", "d", "c"]

@@ -34,7 +34,7 @@ def farthest_point_sampling(xyz: jax.Array, npoint: int, start: int | jax.Array 
         last = xyz[idx[i - 1]]
         dist = jnp.minimum(dist, ((xyz - last) ** 2).sum(1))
         # argmax as max, then the lowest index at it: XLA:CPU vectorises these two plain
-        # reductions but not argmax's (value, index) pair (2x faster FPS on 8 x 1024).
+        # reductions but not argmax's (value, index) pair (1.8x faster FPS on 8 x 1024).
         far = jnp.where(dist == dist.max(), rows, n).min()
         return idx.at[i].set(far), dist
 
@@ -48,7 +48,8 @@ def square_distances(a: jax.Array, b: jax.Array) -> jax.Array:
 
     Differences rather than the reference code's |a|² + |b|² − 2 a·b: exact for coincident
     points (duplicates, tiny radii) in float32. Planes rather than a sum over the last
-    axis (of size 3): XLA:CPU vectorises them along n, 3x faster on level 1's ball query.
+    axis (of size 3): XLA:CPU vectorises them along n (level 1's distances and radius test,
+    8 × 1024²: 46 → 18 ms).
     """
     at, bt = a.T, b.T
     return sum((at[i][:, None] - bt[i][None, :]) ** 2 for i in range(a.shape[1]))
