@@ -110,18 +110,135 @@ class Norm(nn.Module):
         raise ValueError(f"norm={self.kind!r}: use 'affine', 'batch' or 'none'")
 
 
+def _affine_relu_forward(x, layers):
+    h, saved = x, []
+    for kernel, scale, bias in layers:
+        u = h @ kernel
+        saved.append((h, u))
+        h = jnp.maximum(u * scale + bias, 0.0)
+    return h, saved
+
+
+def _backward(layers, saved, g):
+    grads = []
+    for (kernel, scale, bias), (h, u) in zip(reversed(layers), reversed(saved)):
+        g = jnp.where(u * scale + bias > 0, g, 0.0)
+        grads.append((jax.lax.dot_general(h, g * scale, (((0,), (0,)), ((), ()))),
+                      (g * u).sum(0), g.sum(0)))
+        g = (g * scale) @ kernel.T
+    return g, grads[::-1]
+
+
+@jax.custom_vjp
+def affine_relu_mlp(x: jax.Array, layers) -> jax.Array:
+    """(rows, c_in) → (rows, c_out): per layer h ← relu((h @ kernel) · scale + bias).
+
+    `layers` is a sequence of (kernel (c, w), scale (w,), bias (w,)). The same function as
+    composing the ops, with a hand-written backward pass on the flat (rows, channels)
+    arrays: XLA's own gradient fused the ReLU masks into transposes feeding the
+    weight-gradient dots (benchmarks/RESULTS.md, v6).
+    """
+    return _affine_relu_forward(x, layers)[0]
+
+
+def _mlp_fwd(x, layers):
+    h, saved = _affine_relu_forward(x, layers)
+    return h, (layers, saved)
+
+
+def _mlp_bwd(res, g):
+    return _backward(*res, g)
+
+
+affine_relu_mlp.defvjp(_mlp_fwd, _mlp_bwd)
+
+
+@jax.custom_vjp
+def affine_relu_mlp_max(x: jax.Array, layers) -> jax.Array:
+    """(groups, nsample, c_in) → (groups, c_out): `affine_relu_mlp` on every row, then the
+    maximum over each group's nsample rows.
+
+    The gradient of the maximum goes to the lowest row attaining it (JAX's own `max`
+    splits it among ties; ties here are padding copies of one point, or ReLU zeros whose
+    gradient vanishes, so both give the same parameter and input gradients).
+    """
+    groups, nsample, c_in = x.shape
+    h = _affine_relu_forward(x.reshape(groups * nsample, c_in), layers)[0]
+    return h.reshape(groups, nsample, -1).max(1)
+
+
+def _mlp_max_fwd(x, layers):
+    groups, nsample, c_in = x.shape
+    h, saved = _affine_relu_forward(x.reshape(groups * nsample, c_in), layers)
+    h = h.reshape(groups, nsample, -1)
+    top = h.max(1)
+    rows = jnp.arange(nsample, dtype=jnp.int32)[:, None]
+    # argmax as max, then the lowest row at it (see farthest_point_sampling).
+    arg = jnp.where(h == top[:, None, :], rows, nsample).min(1)
+    return top, (layers, saved, arg, x.shape)
+
+
+def _mlp_max_bwd(res, g):
+    layers, saved, arg, shape = res
+    groups, nsample, _ = shape
+    rows = jnp.arange(nsample, dtype=jnp.int32)[:, None]
+    g = jnp.where(rows == arg[:, None, :], g[:, None, :], 0.0).reshape(groups * nsample, -1)
+    gx, grads = _backward(layers, saved, g)
+    return gx.reshape(shape), grads
+
+
+affine_relu_mlp_max.defvjp(_mlp_max_fwd, _mlp_max_bwd)
+
+
+class _Params(nn.Module):
+    """Declares parameters under the names nn.Dense and Norm give them, so that both
+    paths of SharedMLP share one parameter tree (and the shipped checkpoints)."""
+
+    specs: tuple  # ((name, shape, initializer), ...)
+
+    @nn.compact
+    def __call__(self):
+        return tuple(self.param(name, init, shape) for name, shape, init in self.specs)
+
+
 class SharedMLP(nn.Module):
-    """Dense (no bias, He-normal) → Norm → ReLU per layer, on the last axis."""
+    """Dense (no bias, He-normal) → Norm → ReLU per layer, on the last axis; with `pool`,
+    then the maximum over the second-to-last axis (a set-abstraction group).
+
+    With the "affine" and "none" norms the layers run as `affine_relu_mlp(_max)`.
+    """
 
     widths: Sequence[int]
     norm: str = "affine"
+    pool: bool = False
 
     @nn.compact
     def __call__(self, x, train: bool = False):
-        for w in self.widths:
-            x = nn.Dense(w, use_bias=False, kernel_init=nn.initializers.he_normal())(x)
-            x = nn.relu(Norm(self.norm)(x, train))
-        return x
+        if self.norm == "batch":
+            for w in self.widths:
+                x = nn.Dense(w, use_bias=False, kernel_init=nn.initializers.he_normal())(x)
+                x = nn.relu(Norm(self.norm)(x, train))
+            return x.max(axis=-2) if self.pool else x
+        if self.norm not in ("affine", "none"):
+            raise ValueError(f"norm={self.norm!r}: use 'affine', 'batch' or 'none'")
+        layers, c = [], x.shape[-1]
+        for i, w in enumerate(self.widths):
+            kernel, = _Params((("kernel", (c, w), nn.initializers.he_normal()),),
+                              name=f"Dense_{i}")()
+            if self.norm == "affine":
+                scale, bias = _Params((("scale", (w,), nn.initializers.ones),
+                                       ("bias", (w,), nn.initializers.zeros)),
+                                      name=f"Norm_{i}")()
+            else:
+                scale, bias = jnp.ones(w, x.dtype), jnp.zeros(w, x.dtype)
+            layers.append((kernel, scale, bias))
+            c = w
+        lead = x.shape[:-2] if self.pool else x.shape[:-1]
+        if self.pool:
+            out = affine_relu_mlp_max(x.reshape(-1, *x.shape[-2:]), layers)
+        else:
+            out = affine_relu_mlp(x.reshape(-1, x.shape[-1]), layers)
+        return out.reshape(*lead, c)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -162,7 +279,7 @@ class PointNet2(nn.Module):
             grouped = gather(pts, group) - centres[:, :, None, :]  # relative xyz
             if feats is not None:
                 grouped = jnp.concatenate([grouped, gather(feats, group)], -1)
-            new = SharedMLP(cfg.sa_mlp[li], cfg.norm)(grouped, train).max(axis=2)
+            new = SharedMLP(cfg.sa_mlp[li], cfg.norm, pool=True)(grouped, train)
             levels.append((centres, new))
 
         feats = levels[-1][1]
