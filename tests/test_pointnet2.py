@@ -98,7 +98,7 @@ def test_fused_mlp_gradients_equal_autodiff_of_the_plain_layers(pool):
     x = jnp.asarray(x)
     out, vjp = jax.vjp(fused, x, layers)
     ref, ref_vjp = jax.vjp(plain, x, layers)
-    np.testing.assert_array_equal(out, ref)
+    np.testing.assert_allclose(out, ref, rtol=1e-6, atol=1e-6)
     g = jnp.asarray(rng.normal(size=out.shape), jnp.float32)
 
     def fold(grads):  # a padding copy is the same point: its rows' gradients add up

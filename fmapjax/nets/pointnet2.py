@@ -28,18 +28,22 @@ def farthest_point_sampling(xyz: jax.Array, npoint: int, start: int | jax.Array 
     """(npoint,) indices into xyz (n, 3): greedy farthest points from index `start`."""
     n = xyz.shape[0]
     rows = jnp.arange(n, dtype=jnp.int32)
+    # One (n,) plane per coordinate, as in square_distances: the loop body then fuses into
+    # plain vector code (8x faster than over (n, 3) rows, 8 clouds of 1024 points).
+    planes = xyz.T
 
     def body(i, carry):
-        idx, dist = carry
-        last = xyz[idx[i - 1]]
-        dist = jnp.minimum(dist, ((xyz - last) ** 2).sum(1))
+        idx, dist, last = carry
+        dist = jnp.minimum(dist, sum((c - c[last]) ** 2 for c in planes))
         # argmax as max, then the lowest index at it: XLA:CPU vectorises these two plain
         # reductions but not argmax's (value, index) pair (1.8x faster FPS on 8 x 1024).
         far = jnp.where(dist == dist.max(), rows, n).min()
-        return idx.at[i].set(far), dist
+        return idx.at[i].set(far), dist, far
 
+    start = jnp.asarray(start, jnp.int32)
     idx = jnp.zeros(npoint, jnp.int32).at[0].set(start)
-    idx, _ = jax.lax.fori_loop(1, npoint, body, (idx, jnp.full(n, jnp.inf, xyz.dtype)))
+    idx, _, _ = jax.lax.fori_loop(1, npoint, body,
+                                  (idx, jnp.full(n, jnp.inf, xyz.dtype), start))
     return idx
 
 
@@ -153,21 +157,12 @@ def _mlp_bwd(res, g):
 affine_relu_mlp.defvjp(_mlp_fwd, _mlp_bwd)
 
 
-@jax.custom_vjp
-def affine_relu_mlp_max(x: jax.Array, layers) -> jax.Array:
-    """(groups, nsample, c_in) → (groups, c_out): `affine_relu_mlp` on every row, then the
-    maximum over each group's nsample rows.
-
-    The gradient of the maximum goes to the lowest row attaining it (JAX's own `max`
-    splits it among ties; ties here are padding copies of one point, or ReLU zeros whose
-    gradient vanishes, so both give the same parameter and input gradients).
-    """
-    groups, nsample, c_in = x.shape
-    h = _affine_relu_forward(x.reshape(groups * nsample, c_in), layers)[0]
-    return h.reshape(groups, nsample, -1).max(1)
+# Rows per chunk of a set-abstraction MLP: its activations stay in cache (benchmarks/RESULTS.md, v7).
+CHUNK_ROWS = 512
 
 
-def _mlp_max_fwd(x, layers):
+def _group_max(x, layers):
+    """Forward of one chunk of groups (g, nsample, c_in): (max (g, w), saved, argmax)."""
     groups, nsample, c_in = x.shape
     h, saved = _affine_relu_forward(x.reshape(groups * nsample, c_in), layers)
     h = h.reshape(groups, nsample, -1)
@@ -175,16 +170,55 @@ def _mlp_max_fwd(x, layers):
     rows = jnp.arange(nsample, dtype=jnp.int32)[:, None]
     # argmax as max, then the lowest row at it (see farthest_point_sampling).
     arg = jnp.where(h == top[:, None, :], rows, nsample).min(1)
-    return top, (layers, saved, arg, x.shape)
+    return top, saved, arg
+
+
+def _chunked(x, nsample):
+    """(groups, ...) → (chunks, chunk, ...), chunks of `CHUNK_ROWS // nsample` groups,
+    zero groups padding the last."""
+    chunk = min(x.shape[0], max(1, CHUNK_ROWS // nsample))
+    pad = -x.shape[0] % chunk
+    x = jnp.pad(x, ((0, pad),) + ((0, 0),) * (x.ndim - 1))
+    return x.reshape(-1, chunk, *x.shape[1:])
+
+
+@jax.custom_vjp
+def affine_relu_mlp_max(x: jax.Array, layers) -> jax.Array:
+    """(groups, nsample, c_in) → (groups, c_out): `affine_relu_mlp` on every row, then the
+    maximum over each group's nsample rows.
+
+    Runs over chunks of `CHUNK_ROWS` rows and keeps no activations: the backward pass
+    recomputes each chunk's forward while it is in cache, which is faster than storing and
+    re-reading them, and uses a fraction of the memory. The gradient of the maximum goes to
+    the lowest row attaining it (JAX's own `max` splits it among ties; ties here are
+    padding copies of one point, or ReLU zeros whose gradient vanishes, so both give the
+    same parameter and input gradients).
+    """
+    groups, nsample, _ = x.shape
+    top = jax.lax.map(lambda xc: _group_max(xc, layers)[0], _chunked(x, nsample))
+    return top.reshape(-1, top.shape[-1])[:groups]
+
+
+def _mlp_max_fwd(x, layers):
+    return affine_relu_mlp_max(x, layers), (x, layers)
 
 
 def _mlp_max_bwd(res, g):
-    layers, saved, arg, shape = res
-    groups, nsample, _ = shape
+    x, layers = res
+    groups, nsample, c_in = x.shape
     rows = jnp.arange(nsample, dtype=jnp.int32)[:, None]
-    g = jnp.where(rows == arg[:, None, :], g[:, None, :], 0.0).reshape(groups * nsample, -1)
-    gx, grads = _backward(layers, saved, g)
-    return gx.reshape(shape), grads
+
+    def chunk(acc, xg):
+        xc, gc = xg
+        _, saved, arg = _group_max(xc, layers)
+        gh = jnp.where(rows == arg[:, None, :], gc[:, None, :], 0.0)
+        gx, grads = _backward(layers, saved, gh.reshape(-1, gh.shape[-1]))
+        return jax.tree_util.tree_map(jnp.add, acc, grads), gx.reshape(xc.shape)
+
+    zero = jax.tree_util.tree_map(jnp.zeros_like, layers)
+    chunks = _chunked(x, nsample)
+    grads, gx = jax.lax.scan(chunk, zero, (chunks, _chunked(g, nsample)))
+    return gx.reshape(-1, nsample, c_in)[:groups], grads
 
 
 affine_relu_mlp_max.defvjp(_mlp_max_fwd, _mlp_max_bwd)
