@@ -65,13 +65,31 @@ def ball_query(xyz: jax.Array, centres: jax.Array, radius: float, nsample: int):
     always finds itself (distances are exact at zero)."""
     n = xyz.shape[0]
     inside = square_distances(centres, xyz) <= radius ** 2
-    # The j-th hit of a row (in index order) is where the running count of hits first
-    # reaches j: a binary search in the (nondecreasing) count, n where there is none.
-    # Faster on CPU than scattering each hit into its slot, and than a top_k.
-    count = jnp.cumsum(inside, axis=1, dtype=jnp.int32)
+    # Each row's hits packed 32 to a word: the j-th hit lies in the first word where the
+    # running count of hits reaches j (a binary search over n/32 words), at the bit found
+    # by halving the word with popcounts. 5-10x faster on CPU than a running count over
+    # all n points (a cumulative sum), itself faster than scattering hits or a top_k.
+    words = -(-n // 32)
+    inside = jnp.pad(inside, ((0, 0), (0, 32 * words - n))).reshape(-1, words, 32)
+    bit = jnp.left_shift(jnp.uint32(1), jnp.arange(32, dtype=jnp.uint32))
+    packed = jnp.where(inside, bit, jnp.uint32(0)).sum(-1, dtype=jnp.uint32)  # (s, words)
+    count = jax.lax.population_count(packed).astype(jnp.int32)
+    total = jnp.cumsum(count, axis=1)
     want = jnp.arange(1, nsample + 1, dtype=jnp.int32)
-    first = jax.vmap(lambda c: jnp.searchsorted(c, want, side="left"))(count)
-    first = first.astype(jnp.int32)
+    word = jax.vmap(lambda t: jnp.searchsorted(t, want, side="left"))(total).astype(jnp.int32)
+    found = word < words
+    word = jnp.minimum(word, words - 1)
+    rank = want - jnp.take_along_axis(total - count, word, axis=1)  # 1-based, in the word
+    w = jnp.take_along_axis(packed, word, axis=1)
+    pos = jnp.zeros_like(rank)
+    for shift in (16, 8, 4, 2, 1):
+        low = jnp.uint32((1 << shift) - 1)
+        below = jax.lax.population_count(w & low).astype(jnp.int32)
+        up = rank > below
+        rank = jnp.where(up, rank - below, rank)
+        w = jnp.where(up, w >> jnp.uint32(shift), w & low)
+        pos = jnp.where(up, pos + shift, pos)
+    first = jnp.where(found, 32 * word + pos, n)
     return jnp.where(first == n, first[:, :1], first)
 
 
