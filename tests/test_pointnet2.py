@@ -111,6 +111,26 @@ def test_fused_mlp_gradients_equal_autodiff_of_the_plain_layers(pool):
         np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-5 * float(jnp.abs(b).max()))
 
 
+def test_fused_residual_block_gradients_equal_autodiff():
+    rng = np.random.default_rng(4)
+    x = jnp.asarray(rng.normal(size=(50, 6)), jnp.float32)
+    block = tuple(jnp.asarray(rng.normal(size=shape), jnp.float32)
+                  for shape in [(6, 6), (6,), (6,), (6,)] * 2)
+
+    def plain(x, block):
+        k1, b1, s1, t1, k2, b2, s2, t2 = block
+        h = jnp.maximum((x @ k1 + b1) * s1 + t1, 0.0)
+        return jnp.maximum((h @ k2 + b2) * s2 + t2 + x, 0.0)
+
+    out, vjp = jax.vjp(P.residual_block, x, block)
+    ref, ref_vjp = jax.vjp(plain, x, block)
+    np.testing.assert_allclose(out, ref, rtol=1e-6, atol=1e-6)
+    g = jnp.asarray(rng.normal(size=out.shape), jnp.float32)
+    for a, b in zip(jax.tree_util.tree_leaves(vjp(g)), jax.tree_util.tree_leaves(ref_vjp(g))):
+        assert float(jnp.abs(b).max()) > 0
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-5 * float(jnp.abs(b).max()))
+
+
 def test_default_config_is_the_papers():
     c = P.PointNet2Config()
     assert c.npoint == (1024, 256, 64, 16) and c.radius == (0.1, 0.2, 0.4, 0.8)

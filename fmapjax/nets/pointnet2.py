@@ -242,6 +242,43 @@ def _mlp_max_bwd(res, g):
 affine_relu_mlp_max.defvjp(_mlp_max_fwd, _mlp_max_bwd)
 
 
+def _residual_forward(x, block):
+    k1, b1, s1, t1, k2, b2, s2, t2 = block
+    u1 = x @ k1 + b1
+    h = jnp.maximum(u1 * s1 + t1, 0.0)
+    u2 = h @ k2 + b2
+    return jnp.maximum(u2 * s2 + t2 + x, 0.0), (u1, h, u2)
+
+
+@jax.custom_vjp
+def residual_block(x: jax.Array, block) -> jax.Array:
+    """(rows, c) → (rows, c): relu(x + a2(dense2(relu(a1(dense1(x)))))), where each
+    dense has a bias and each a is an affine norm: `block` = (kernel1, bias1, scale1,
+    shift1, kernel2, bias2, scale2, shift2). A hand-written backward pass on the flat
+    arrays, as in `affine_relu_mlp` (the head's gradient was ~30% of the step, v9)."""
+    return _residual_forward(x, block)[0]
+
+
+def _residual_fwd(x, block):
+    y, (u1, h, u2) = _residual_forward(x, block)
+    return y, (x, block, u1, h, u2)
+
+
+def _residual_bwd(res, g):
+    x, (k1, b1, s1, t1, k2, b2, s2, t2), u1, h, u2 = res
+    dims = (((0,), (0,)), ((), ()))
+    g = jnp.where(u2 * s2 + t2 + x > 0, g, 0.0)
+    gs2, gt2, gu2 = (g * u2).sum(0), g.sum(0), g * s2
+    gk2, gb2 = jax.lax.dot_general(h, gu2, dims), gu2.sum(0)
+    gh = jnp.where(u1 * s1 + t1 > 0, gu2 @ k2.T, 0.0)
+    gs1, gt1, gu1 = (gh * u1).sum(0), gh.sum(0), gh * s1
+    gk1, gb1 = jax.lax.dot_general(x, gu1, dims), gu1.sum(0)
+    return gu1 @ k1.T + g, (gk1, gb1, gs1, gt1, gk2, gb2, gs2, gt2)
+
+
+residual_block.defvjp(_residual_fwd, _residual_bwd)
+
+
 class _Params(nn.Module):
     """Declares parameters under the names nn.Dense and Norm give them, so that both
     paths of SharedMLP share one parameter tree (and the shipped checkpoints)."""
@@ -251,6 +288,15 @@ class _Params(nn.Module):
     @nn.compact
     def __call__(self):
         return tuple(self.param(name, init, shape) for name, shape, init in self.specs)
+
+
+def _norm_params(norm: str, width: int, name: str, dtype) -> tuple:
+    """(scale, shift) of an "affine" Norm named `name` (declared in the calling module),
+    or the identity's for "none"."""
+    if norm == "affine":
+        return _Params((("scale", (width,), nn.initializers.ones),
+                        ("bias", (width,), nn.initializers.zeros)), name=name)()
+    return jnp.ones(width, dtype), jnp.zeros(width, dtype)
 
 
 class SharedMLP(nn.Module):
@@ -277,13 +323,7 @@ class SharedMLP(nn.Module):
         for i, w in enumerate(self.widths):
             kernel, = _Params((("kernel", (c, w), nn.initializers.he_normal()),),
                               name=f"Dense_{i}")()
-            if self.norm == "affine":
-                scale, bias = _Params((("scale", (w,), nn.initializers.ones),
-                                       ("bias", (w,), nn.initializers.zeros)),
-                                      name=f"Norm_{i}")()
-            else:
-                scale, bias = jnp.ones(w, x.dtype), jnp.zeros(w, x.dtype)
-            layers.append((kernel, scale, bias))
+            layers.append((kernel, *_norm_params(self.norm, w, f"Norm_{i}", x.dtype)))
             c = w
         lead = x.shape[:-2] if self.pool else x.shape[:-1]
         if self.pool:
@@ -344,9 +384,23 @@ class PointNet2(nn.Module):
                 interp = jnp.concatenate([interp, skip], -1)
             feats = SharedMLP(widths, cfg.norm)(interp, train)
 
-        for _ in range(2):  # residual head
-            h = nn.Dense(cfg.out_dim)(feats)
-            h = nn.relu(Norm(cfg.norm)(h, train))
-            h = Norm(cfg.norm)(nn.Dense(cfg.out_dim)(h), train)
-            feats = nn.relu(h + feats)
-        return feats
+        if cfg.norm == "batch":
+            for _ in range(2):  # residual head
+                h = nn.Dense(cfg.out_dim)(feats)
+                h = nn.relu(Norm(cfg.norm)(h, train))
+                h = Norm(cfg.norm)(nn.Dense(cfg.out_dim)(h), train)
+                feats = nn.relu(h + feats)
+            return feats
+        # The same head as `residual_block`s, parameters named as the modules above name them.
+        lead, c = feats.shape[:-1], feats.shape[-1]
+        feats = feats.reshape(-1, c)
+        for i in range(2):
+            block = []
+            for j in (2 * i, 2 * i + 1):
+                w = cfg.out_dim
+                block += _Params((("kernel", (c, w), nn.initializers.lecun_normal()),
+                                  ("bias", (w,), nn.initializers.zeros)), name=f"Dense_{j}")()
+                block += _norm_params(cfg.norm, w, f"Norm_{j}", feats.dtype)
+                c = w
+            feats = residual_block(feats, tuple(block))
+        return feats.reshape(*lead, c)
