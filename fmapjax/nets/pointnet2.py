@@ -175,8 +175,8 @@ def _mlp_bwd(res, g):
 affine_relu_mlp.defvjp(_mlp_fwd, _mlp_bwd)
 
 
-# Rows per chunk of a set-abstraction MLP: its activations stay in cache (benchmarks/RESULTS.md, v7).
-CHUNK_ROWS = 512
+# Rows per chunk of a set-abstraction MLP; 256 to 16384 were timed (benchmarks/RESULTS.md, v7).
+CHUNK_ROWS = 8192
 
 
 def _group_max(x, layers):
@@ -206,8 +206,8 @@ def affine_relu_mlp_max(x: jax.Array, layers) -> jax.Array:
     maximum over each group's nsample rows.
 
     Runs over chunks of `CHUNK_ROWS` rows and keeps no activations: the backward pass
-    recomputes each chunk's forward while it is in cache, which is faster than storing and
-    re-reading them, and uses a fraction of the memory. The gradient of the maximum goes to
+    recomputes each chunk's forward, which was faster than storing and re-reading them
+    (and uses a fraction of the memory). The gradient of the maximum goes to
     the lowest row attaining it (JAX's own `max` splits it among ties; ties here are
     padding copies of one point, or ReLU zeros whose gradient vanishes, so both give the
     same parameter and input gradients).
