@@ -51,6 +51,20 @@ def test_fps_and_ball_query_match_numpy(seed, dupes):
     np.testing.assert_array_equal(bidx[1], fps_reference(both[1], 20))
 
 
+@pytest.mark.parametrize("s", [50, 300])  # one top_k, and the column-block path
+def test_three_nn_matches_numpy(s):
+    rng = np.random.default_rng(s)
+    sparse = rng.random((s, 3)).astype(np.float32)
+    sparse[40:45] = sparse[3]  # duplicates: equal distances go to the lowest index
+    dense = np.concatenate([rng.random((200, 3)), sparse[:20]]).astype(np.float32)
+    idx, w = P.three_nn_weights(jnp.asarray(dense), jnp.asarray(sparse))
+    d = ((dense[:, None, :] - sparse[None, :, :]) ** 2).sum(-1)
+    ref = np.argsort(d, axis=1, kind="stable")[:, :3]
+    np.testing.assert_array_equal(np.asarray(idx), ref)
+    wr = 1 / np.maximum(np.take_along_axis(d, ref, 1), 1e-10)
+    np.testing.assert_allclose(np.asarray(w), wr / wr.sum(1, keepdims=True), rtol=1e-4)
+
+
 @pytest.fixture(scope="module")
 def small_net():
     model = P.PointNet2(SMALL)
