@@ -80,6 +80,25 @@ def test_translation_invariant_and_shapes(small_net):
     np.testing.assert_allclose(f, g, atol=2e-4 * float(jnp.abs(f).max()))
 
 
+@pytest.mark.parametrize("norm", ["none", "batch"])
+def test_other_norms_run_the_same_network(norm, small_net):
+    # "batch" runs flax's modules, "none" the fused layers without norm parameters; both
+    # keep the affine network's other parameters, and translation invariance.
+    import dataclasses
+
+    _, affine, xyz = small_net
+    model = P.PointNet2(dataclasses.replace(SMALL, norm=norm))
+    variables = model.init(jax.random.PRNGKey(0), xyz)
+    kernels = lambda v: sorted("/".join(str(k.key) for k in path) for path, _ in
+                               jax.tree_util.tree_leaves_with_path(v["params"])
+                               if path[-1].key == "kernel")
+    assert kernels(variables) == kernels(affine)
+    f = model.apply(variables, xyz)
+    assert f.shape == (2, 256, 64)
+    g = model.apply(variables, xyz + jnp.asarray([0.7, -1.3, 2.0]))
+    np.testing.assert_allclose(f, g, atol=2e-4 * float(jnp.abs(f).max()))
+
+
 def test_every_parameter_gets_a_finite_gradient(small_net):
     model, params, xyz = small_net
     grads = jax.grad(lambda p: (model.apply(p, xyz) ** 2).mean())(params)
@@ -220,9 +239,11 @@ def test_steps_through_the_regularised_layer_lower_the_loss(limb_batch):
     assert np.isfinite(history).all() and history[-1] < 0.5 * history[0], history[::10]
 
 
-@pytest.mark.xfail(reason="open (issue 4): 200 unsupervised steps lower the loss ~450x but "
-                          "leave the learned map's error where the untrained one was (~36 "
-                          "with lstsq; with the default inference 4.6 before, 4.2-4.6 after)",
+@pytest.mark.xfail(reason="open (issue 4): the paper's unsupervised loss does not single out the "
+                          "true map of this pair: 200 steps lower the loss ~450x and leave the "
+                          "full-mesh map at ~35 (untrained ~36); the true fmap's loss is 5.35, "
+                          "and training through the regularised layer reaches 0.36 with wrong "
+                          "maps (benchmarks/RESULTS.md, 'The overfit test')",
                    strict=False)
 def test_overfitting_a_pair_improves_the_map(limb_pair, limb_batch):
     s1, s2, gt = limb_pair

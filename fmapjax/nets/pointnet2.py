@@ -149,7 +149,7 @@ class Norm(nn.Module):
 def _affine_relu_forward(x, layers):
     h, saved = x, []
     for kernel, scale, bias in layers:
-        u = h @ kernel
+        u = h if kernel is None else h @ kernel  # None: x holds the first pre-activations
         saved.append((h, u))
         h = jnp.maximum(u * scale + bias, 0.0)
     return h, saved
@@ -159,9 +159,10 @@ def _backward(layers, saved, g):
     grads = []
     for (kernel, scale, bias), (h, u) in zip(reversed(layers), reversed(saved)):
         g = jnp.where(u * scale + bias > 0, g, 0.0)
-        grads.append((jax.lax.dot_general(h, g * scale, (((0,), (0,)), ((), ()))),
-                      (g * u).sum(0), g.sum(0)))
-        g = (g * scale) @ kernel.T
+        gk = None if kernel is None else jax.lax.dot_general(h, g * scale,
+                                                             (((0,), (0,)), ((), ())))
+        grads.append((gk, (g * u).sum(0), g.sum(0)))
+        g = g * scale if kernel is None else (g * scale) @ kernel.T
     return g, grads[::-1]
 
 
@@ -169,7 +170,8 @@ def _backward(layers, saved, g):
 def affine_relu_mlp(x: jax.Array, layers) -> jax.Array:
     """(rows, c_in) → (rows, c_out): per layer h ← relu((h @ kernel) · scale + bias).
 
-    `layers` is a sequence of (kernel (c, w), scale (w,), bias (w,)). The same function as
+    `layers` is a sequence of (kernel (c, w), scale (w,), bias (w,)); a kernel of None
+    means the first layer's product is already done (x holds it). The same function as
     composing the ops, with a hand-written backward pass on the flat (rows, channels)
     arrays: XLA's own gradient fused the ReLU masks into transposes feeding the
     weight-gradient dots (benchmarks/RESULTS.md, v6).
@@ -314,23 +316,28 @@ def _norm_params(norm: str, width: int, name: str, dtype) -> tuple:
 
 
 class SharedMLP(nn.Module):
-    """Dense (no bias, He-normal) → Norm → ReLU per layer, on the last axis; with `pool`,
-    then the maximum over the second-to-last axis (a set-abstraction group).
+    """Dense (no bias, He-normal) → Norm → ReLU per layer, on the last axis of x (..., c).
 
-    With the "affine" and "none" norms the layers run as `affine_relu_mlp(_max)`.
+    With `group` (B, s, ns) and `centres` (B, s, 3), a set-abstraction layer instead: x is
+    (B, n, 3 + c), absolute xyz then point features; each group's rows are [x_j − centre,
+    f_j], and the output (B, s, w) is the maximum over each group's rows. With the
+    "affine" and "none" norms the layers run as `affine_relu_mlp(_max)`.
     """
 
     widths: Sequence[int]
     norm: str = "affine"
-    pool: bool = False
 
     @nn.compact
-    def __call__(self, x, train: bool = False):
+    def __call__(self, x, train: bool = False, group=None, centres=None):
+        gather = jax.vmap(lambda a, i: a[i])
         if self.norm == "batch":
+            if group is not None:
+                x = jnp.concatenate([gather(x[..., :3], group) - centres[:, :, None, :],
+                                     gather(x[..., 3:], group)], -1)
             for w in self.widths:
                 x = nn.Dense(w, use_bias=False, kernel_init=nn.initializers.he_normal())(x)
                 x = nn.relu(Norm(self.norm)(x, train))
-            return x.max(axis=-2) if self.pool else x
+            return x if group is None else x.max(axis=-2)
         if self.norm not in ("affine", "none"):
             raise ValueError(f"norm={self.norm!r}: use 'affine', 'batch' or 'none'")
         layers, c = [], x.shape[-1]
@@ -339,12 +346,18 @@ class SharedMLP(nn.Module):
                               name=f"Dense_{i}")()
             layers.append((kernel, *_norm_params(self.norm, w, f"Norm_{i}", x.dtype)))
             c = w
-        lead = x.shape[:-2] if self.pool else x.shape[:-1]
-        if self.pool:
-            out = affine_relu_mlp_max(x.reshape(-1, *x.shape[-2:]), layers)
+        if group is None:
+            return affine_relu_mlp(x.reshape(-1, x.shape[-1]), layers).reshape(*x.shape[:-1], c)
+        if x.shape[-1] == 3:  # xyz only: gather the 3 relative coordinates
+            rows = gather(x, group) - centres[:, :, None, :]
         else:
-            out = affine_relu_mlp(x.reshape(-1, x.shape[-1]), layers)
-        return out.reshape(*lead, c)
+            # The first product before grouping, W [x_j − c, f_j] = W [x_j, f_j] − W [c, 0]:
+            # once per point rather than once per group row (ns·s/n times fewer).
+            kernel = layers[0][0]
+            rows = gather(x @ kernel, group) - (centres @ kernel[:3])[:, :, None, :]
+            layers[0] = (None, *layers[0][1:])
+        out = affine_relu_mlp_max(rows.reshape(-1, *rows.shape[-2:]), layers)
+        return out.reshape(*group.shape[:2], c)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -381,11 +394,8 @@ class PointNet2(nn.Module):
             centres = jnp.take_along_axis(pts, fps[..., None], axis=1)  # (B, s, 3)
             group = jax.vmap(ball_query, in_axes=(0, 0, None, None))(
                 pts, centres, cfg.radius[li], cfg.nsample[li])  # (B, s, ns)
-            gather = jax.vmap(lambda a, i: a[i])
-            grouped = gather(pts, group) - centres[:, :, None, :]  # relative xyz
-            if feats is not None:
-                grouped = jnp.concatenate([grouped, gather(feats, group)], -1)
-            new = SharedMLP(cfg.sa_mlp[li], cfg.norm, pool=True)(grouped, train)
+            x = pts if feats is None else jnp.concatenate([pts, feats], -1)
+            new = SharedMLP(cfg.sa_mlp[li], cfg.norm)(x, train, group, centres)
             levels.append((centres, new))
 
         feats = levels[-1][1]
