@@ -113,6 +113,11 @@ for name in args.datasets:
             print(f"  {s}: {auto[s].method} confidence {auto[s].confidence:.2f}", flush=True)
             jax.clear_caches()  # each new pair of mesh sizes compiles anew; keep memory flat
     secs = (time.perf_counter() - t0) / len(shapes)
+    if out.exists():  # hand-set entries (benchmarks/hand_align.py) survive a regeneration
+        kept = {s: a for s, a in align.load_alignments(out).items() if a.method.startswith("manual")}
+        auto.update(kept)
+        if kept:
+            print(f"  kept hand-set entries: {', '.join(sorted(kept))}")
     geo = {s: align.geometric_rotation(m) for s, m in meshes.items()}
     if args.write:
         align.save_alignments(out, auto, meta={

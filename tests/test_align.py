@@ -1,5 +1,6 @@
 import builtins
 import inspect
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -81,8 +82,9 @@ def test_alignment_never_reads_ground_truth(tmp_path, monkeypatch, reference):
         align.reference_rotation(m, reference, resolve_facing=False, cache_dir=tmp_path / "c")
         align.geometric_rotation(m)
     assert not [p for p in opened if p.endswith((".vts", ".baryc_gt"))]
-    source = inspect.getsource(align)
-    assert ".vts" not in source and "baryc_gt" not in source and "load_vts" not in source
+    hand = Path(__file__).resolve().parents[1] / "benchmarks" / "hand_align.py"
+    for source in (inspect.getsource(align), hand.read_text()):
+        assert ".vts" not in source and "baryc_gt" not in source and "load_vts" not in source
 
 
 def test_turned_shape_equals_preparing_the_turned_mesh(reference, tmp_path, rng):
