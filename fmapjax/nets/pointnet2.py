@@ -191,7 +191,7 @@ def _mlp_bwd(res, g):
 affine_relu_mlp.defvjp(_mlp_fwd, _mlp_bwd)
 
 
-# Rows per chunk of a set-abstraction MLP; 256 to 16384 were timed (benchmarks/RESULTS.md, v7).
+# Rows per chunk of a set-abstraction MLP; 256 to 32768 were timed (benchmarks/RESULTS.md, v7).
 CHUNK_ROWS = 8192
 
 
@@ -271,7 +271,7 @@ def residual_block(x: jax.Array, block) -> jax.Array:
     """(rows, c) → (rows, c): relu(x + a2(dense2(relu(a1(dense1(x)))))), where each
     dense has a bias and each a is an affine norm: `block` = (kernel1, bias1, scale1,
     shift1, kernel2, bias2, scale2, shift2). A hand-written backward pass on the flat
-    arrays, as in `affine_relu_mlp` (the head's gradient was ~30% of the step, v9)."""
+    arrays, as in `affine_relu_mlp` (benchmarks/RESULTS.md, v9)."""
     return _residual_forward(x, block)[0]
 
 
