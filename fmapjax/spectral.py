@@ -88,8 +88,10 @@ def eigenpairs(mesh: Mesh, k: int) -> Spectrum:
     last = None
     for shift in (1e-5, 1e-4, 1e-3, 1e-2):
         try:
+            # tol 1e-8 rather than 1e-10: the same eigenvalues to 3e-15 and residuals of
+            # 6e-9 on FAUST_r, 14% faster at k = 200 (benchmarks/RESULTS.md).
             evals, evecs = spla.eigsh(stiffness, k=k, M=m, sigma=-shift * scale, which="LM",
-                                      tol=1e-10, v0=v0, ncv=ncv)
+                                      tol=1e-8, v0=v0, ncv=ncv)
             break
         except (RuntimeError, spla.ArpackError, spla.ArpackNoConvergence) as exc:
             last = exc
