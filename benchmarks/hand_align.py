@@ -48,13 +48,12 @@ if args.set_yaw is not None:
     if not args.why:
         sys.exit("--set-yaw needs --why: say what the views showed")
     old = stored[shape]
-    doc = json.loads(path.read_text())
-    doc["shapes"][shape] = align.Alignment(
+    stored[shape] = align.Alignment(
         rotation_matrix(up, args.set_yaw) @ old.rotation, 1.0,
         f"manual: yaw {args.set_yaw:+.0f} deg about up on top of [{old.method}, confidence "
-        f"{old.confidence:.4f}]; {args.why}").to_json()
-    path.write_text(json.dumps(doc, indent=1))
-    print(f"{path}: {shape} set by hand ({doc['shapes'][shape]['method']})")
+        f"{old.confidence:.4f}]; {args.why}")
+    align.save_alignments(path, stored, meta=json.loads(path.read_text()).get("meta"))
+    print(f"{path}: {shape} set by hand ({stored[shape].method})")
     sys.exit(0)
 
 import matplotlib  # noqa: E402

@@ -78,6 +78,10 @@ def test_translation_invariant_and_shapes(small_net):
     assert f.shape == (2, 256, 64)
     g = model.apply(params, xyz + jnp.asarray([0.7, -1.3, 2.0]))
     np.testing.assert_allclose(f, g, atol=2e-4 * float(jnp.abs(f).max()))
+    # a frame tens of units from the origin (a scanner's): the products taken before
+    # grouping must not lose the relative positions to the offset
+    far = model.apply(params, xyz + jnp.asarray([40.0, -25.0, 15.0]))
+    np.testing.assert_allclose(f, far, atol=2e-4 * float(jnp.abs(f).max()))
 
 
 @pytest.mark.parametrize("norm", ["none", "batch"])

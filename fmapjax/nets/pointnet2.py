@@ -121,29 +121,18 @@ def three_nn_weights(dense: jax.Array, sparse: jax.Array, block: int = 32):
 
 
 class Norm(nn.Module):
-    """Per-channel normalisation, one of:
-
-    - "affine" (default): a learned scale and shift. The authors' code ran batch norm in
-      inference mode throughout training (frozen unit statistics), so each norm was in
-      effect exactly this affine map; it is also what makes the PyTorch peer comparable.
-    - "batch": batch norm with statistics over batch and points (running averages kept in
-      the "batch_stats" collection).
-    - "none": identity.
-    """
-
-    kind: str = "affine"
+    """Batch norm with statistics over batch and points (running averages in the
+    "batch_stats" collection): the "batch" option. The "affine" and "none" norms are
+    parameters of the fused layers instead (`_norm_params`)."""
 
     @nn.compact
     def __call__(self, x, train: bool = False):
-        if self.kind == "affine":
-            c = x.shape[-1]
-            return x * self.param("scale", nn.initializers.ones, (c,)) + \
-                self.param("bias", nn.initializers.zeros, (c,))
-        if self.kind == "batch":
-            return nn.BatchNorm(use_running_average=not train, momentum=0.9)(x)
-        if self.kind == "none":
-            return x
-        raise ValueError(f"norm={self.kind!r}: use 'affine', 'batch' or 'none'")
+        return nn.BatchNorm(use_running_average=not train, momentum=0.9)(x)
+
+
+def gather_points(values: jax.Array, idx: jax.Array) -> jax.Array:
+    """values (B, n, c) at idx (B, ...) → (B, ..., c)."""
+    return jax.vmap(lambda a, i: a[i])(values, idx)
 
 
 def _affine_relu_forward(x, layers):
@@ -307,8 +296,13 @@ class _Params(nn.Module):
 
 
 def _norm_params(norm: str, width: int, name: str, dtype) -> tuple:
-    """(scale, shift) of an "affine" Norm named `name` (declared in the calling module),
-    or the identity's for "none"."""
+    """(scale, shift) of an "affine" norm named `name` (declared in the calling module),
+    or the identity's for "none".
+
+    "affine" is the default because the authors' code ran batch norm in inference mode
+    throughout training (frozen unit statistics), so each norm was in effect exactly this
+    learned per-channel map; it is also what makes the PyTorch peer comparable.
+    """
     if norm == "affine":
         return _Params((("scale", (width,), nn.initializers.ones),
                         ("bias", (width,), nn.initializers.zeros)), name=name)()
@@ -329,14 +323,13 @@ class SharedMLP(nn.Module):
 
     @nn.compact
     def __call__(self, x, train: bool = False, group=None, centres=None):
-        gather = jax.vmap(lambda a, i: a[i])
         if self.norm == "batch":
             if group is not None:
-                x = jnp.concatenate([gather(x[..., :3], group) - centres[:, :, None, :],
-                                     gather(x[..., 3:], group)], -1)
+                x = jnp.concatenate([gather_points(x[..., :3], group) - centres[:, :, None, :],
+                                     gather_points(x[..., 3:], group)], -1)
             for w in self.widths:
                 x = nn.Dense(w, use_bias=False, kernel_init=nn.initializers.he_normal())(x)
-                x = nn.relu(Norm(self.norm)(x, train))
+                x = nn.relu(Norm()(x, train))
             return x if group is None else x.max(axis=-2)
         if self.norm not in ("affine", "none"):
             raise ValueError(f"norm={self.norm!r}: use 'affine', 'batch' or 'none'")
@@ -349,12 +342,12 @@ class SharedMLP(nn.Module):
         if group is None:
             return affine_relu_mlp(x.reshape(-1, x.shape[-1]), layers).reshape(*x.shape[:-1], c)
         if x.shape[-1] == 3:  # xyz only: gather the 3 relative coordinates
-            rows = gather(x, group) - centres[:, :, None, :]
+            rows = gather_points(x, group) - centres[:, :, None, :]
         else:
             # The first product before grouping, W [x_j − c, f_j] = W [x_j, f_j] − W [c, 0]:
             # once per point rather than once per group row (ns·s/n times fewer).
             kernel = layers[0][0]
-            rows = gather(x @ kernel, group) - (centres @ kernel[:3])[:, :, None, :]
+            rows = gather_points(x @ kernel, group) - (centres @ kernel[:3])[:, :, None, :]
             layers[0] = (None, *layers[0][1:])
         out = affine_relu_mlp_max(rows.reshape(-1, *rows.shape[-2:]), layers)
         return out.reshape(*group.shape[:2], c)
@@ -370,7 +363,7 @@ class PointNet2Config:
     sa_mlp: tuple = ((32, 32, 64), (64, 64, 128), (128, 128, 256), (256, 256, 512))
     fp_mlp: tuple = ((256, 256), (256, 256), (256, 128), (128, 128, 128))
     out_dim: int = 128
-    norm: str = "affine"
+    norm: str = "affine"  # "affine" | "batch" | "none" (see _norm_params)
     random_start: bool = False
 
 
@@ -382,6 +375,9 @@ class PointNet2(nn.Module):
     @nn.compact
     def __call__(self, xyz: jax.Array, train: bool = False, rng: jax.Array | None = None):
         cfg = self.config
+        # Centred, so that the first products before grouping (W x_j − W c, SharedMLP) lose
+        # no precision to a large offset; the network only sees relative positions anyway.
+        xyz = xyz - xyz.mean(axis=1, keepdims=True)
         levels = [(xyz, None)]
         for li in range(len(cfg.npoint)):
             pts, feats = levels[-1]
@@ -403,7 +399,7 @@ class PointNet2(nn.Module):
             dense_xyz, skip = levels[-2 - li]
             sparse_xyz = levels[-1 - li][0]
             idx, w = jax.vmap(three_nn_weights)(dense_xyz, sparse_xyz)
-            interp = (jax.vmap(lambda a, i: a[i])(feats, idx) * w[..., None]).sum(2)
+            interp = (gather_points(feats, idx) * w[..., None]).sum(2)
             if skip is not None:
                 interp = jnp.concatenate([interp, skip], -1)
             feats = SharedMLP(widths, cfg.norm)(interp, train)
@@ -411,8 +407,8 @@ class PointNet2(nn.Module):
         if cfg.norm == "batch":
             for _ in range(2):  # residual head
                 h = nn.Dense(cfg.out_dim)(feats)
-                h = nn.relu(Norm(cfg.norm)(h, train))
-                h = Norm(cfg.norm)(nn.Dense(cfg.out_dim)(h), train)
+                h = nn.relu(Norm()(h, train))
+                h = Norm()(nn.Dense(cfg.out_dim)(h), train)
                 feats = nn.relu(h + feats)
             return feats
         # The same head as `residual_block`s, parameters named as the modules above name them.
