@@ -111,27 +111,34 @@ def test_every_parameter_gets_a_finite_gradient(small_net):
     assert all(float(jnp.abs(g).max()) > 0 for g in leaves)
 
 
+@pytest.mark.parametrize("widths", [(7, 6), (6,), (7, 6, 4)])
+@pytest.mark.parametrize("pre", [False, True])
 @pytest.mark.parametrize("pool", [False, True])
-def test_fused_mlp_gradients_equal_autodiff_of_the_plain_layers(pool):
+def test_fused_mlp_gradients_equal_autodiff_of_the_plain_layers(pool, pre, widths):
     # The hand-written backward of affine_relu_mlp(_max) against JAX's own gradient of the
     # same ops, with negative scales, and groups padded with copies of their first row (as
-    # the ball query pads), where the maximum ties.
+    # the ball query pads), where the maximum ties. `pre`: the first product done before
+    # the call (a kernel of None), as set-abstraction layers 2-4 run.
     rng = np.random.default_rng(3)
     x = rng.normal(size=(40, 8, 5)).astype(np.float32)
     x[:10, 5:] = x[:10, :1]
     layers, c = [], 5
-    for w in (7, 6):
+    for w in widths:
         layers.append(tuple(jnp.asarray(a, jnp.float32) for a in
                             (rng.normal(size=(c, w)), rng.normal(size=w), rng.normal(size=w))))
         c = w
+    if pre:
+        x = x @ np.asarray(layers[0][0])
+        layers[0] = (None, *layers[0][1:])
 
     def plain(x, layers):
         for kernel, scale, bias in layers:
-            x = jnp.maximum((x @ kernel) * scale + bias, 0.0)
+            x = jnp.maximum((x if kernel is None else x @ kernel) * scale + bias, 0.0)
         return x.max(1) if pool else x
 
+    c_in = x.shape[-1]
     fused = P.affine_relu_mlp_max if pool else (
-        lambda x, ls: P.affine_relu_mlp(x.reshape(-1, 5), ls).reshape(40, 8, -1))
+        lambda x, ls: P.affine_relu_mlp(x.reshape(-1, c_in), ls).reshape(40, 8, -1))
     x = jnp.asarray(x)
     out, vjp = jax.vjp(fused, x, layers)
     ref, ref_vjp = jax.vjp(plain, x, layers)
@@ -143,7 +150,7 @@ def test_fused_mlp_gradients_equal_autodiff_of_the_plain_layers(pool):
         gx = gx.at[:10, 0].add(gx[:10, 5:].sum(1)).at[:10, 5:].set(0.0)
         return jax.tree_util.tree_leaves((gx, gl))
 
-    for a, b in zip(fold(vjp(g)), fold(ref_vjp(g))):
+    for a, b in zip(fold(vjp(g)), fold(ref_vjp(g)), strict=True):
         assert float(jnp.abs(b).max()) > 0
         np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-5 * float(jnp.abs(b).max()))
 

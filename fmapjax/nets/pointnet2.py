@@ -185,7 +185,8 @@ CHUNK_ROWS = 8192
 
 
 def _group_max(x, layers):
-    """Forward of one chunk of groups (g, nsample, c_in): (max (g, w), saved, argmax)."""
+    """Forward of one chunk of groups (g, nsample, c_in) → the maximum (g, w), the lowest
+    row attaining it (g, w) and the last layer's pre-activation u there (g, w)."""
     groups, nsample, c_in = x.shape
     h, saved = _affine_relu_forward(x.reshape(groups * nsample, c_in), layers)
     h = h.reshape(groups, nsample, -1)
@@ -193,7 +194,8 @@ def _group_max(x, layers):
     rows = jnp.arange(nsample, dtype=jnp.int32)[:, None]
     # argmax as max, then the lowest row at it (see farthest_point_sampling).
     arg = jnp.where(h == top[:, None, :], rows, nsample).min(1)
-    return top, saved, arg
+    u = saved[-1][1].reshape(groups, nsample, -1)
+    return top, arg, jnp.take_along_axis(u, arg[:, None, :], axis=1)[:, 0]
 
 
 def _chunked(x, nsample):
@@ -210,9 +212,11 @@ def affine_relu_mlp_max(x: jax.Array, layers) -> jax.Array:
     """(groups, nsample, c_in) → (groups, c_out): `affine_relu_mlp` on every row, then the
     maximum over each group's nsample rows.
 
-    Runs over chunks of `CHUNK_ROWS` rows and keeps no activations: the backward pass
-    recomputes each chunk's forward, which was faster than storing and re-reading them
-    (and uses a fraction of the memory). The gradient of the maximum goes to
+    Runs over chunks of `CHUNK_ROWS` rows and keeps no activations, only each maximum's
+    row and the last layer's pre-activation there (output-sized): the backward pass
+    recomputes each chunk's forward but for the last layer, which was faster than storing
+    and re-reading them (and uses a fraction of the memory; benchmarks/RESULTS.md, v7 and
+    v11). The gradient of the maximum goes to
     the lowest row attaining it (JAX's own `max` splits it among ties; ties here are
     padding copies of one point, or ReLU zeros whose gradient vanishes, so both give the
     same parameter and input gradients).
@@ -223,24 +227,33 @@ def affine_relu_mlp_max(x: jax.Array, layers) -> jax.Array:
 
 
 def _mlp_max_fwd(x, layers):
-    return affine_relu_mlp_max(x, layers), (x, layers)
+    groups = x.shape[0]
+    top, arg, u_top = (a.reshape(-1, a.shape[-1])[:groups] for a in
+                       jax.lax.map(lambda xc: _group_max(xc, layers), _chunked(x, x.shape[1])))
+    return top, (x, layers, arg, u_top)
 
 
 def _mlp_max_bwd(res, g):
-    x, layers = res
+    x, layers, arg, u_top = res
     groups, nsample, c_in = x.shape
     rows = jnp.arange(nsample, dtype=jnp.int32)[:, None]
+    kernel, scale, bias = layers[-1]
 
-    def chunk(acc, xg):
-        xc, gc = xg
-        _, saved, arg = _group_max(xc, layers)
-        gh = jnp.where(rows == arg[:, None, :], gc[:, None, :], 0.0)
-        gx, grads = _backward(layers, saved, gh.reshape(-1, gh.shape[-1]))
-        return jax.tree_util.tree_map(jnp.add, acc, grads), gx.reshape(xc.shape)
+    def chunk(acc, xs):
+        xc, gc, ac, uc = xs
+        # The last layer is not recomputed: the maximum's gradient reaches only the argmax
+        # rows, where the forward kept u (and the ReLU mask follows from it).
+        h, saved = _affine_relu_forward(xc.reshape(-1, c_in), layers[:-1])
+        gc = jnp.where(uc * scale + bias > 0, gc, 0.0)
+        gh = jnp.where(rows == ac[:, None, :], (gc * scale)[:, None, :], 0.0)
+        gh = gh.reshape(-1, gc.shape[-1])
+        gk = None if kernel is None else jax.lax.dot_general(h, gh, (((0,), (0,)), ((), ())))
+        last = (gk, (gc * uc).sum(0), gc.sum(0))
+        gx, grads = _backward(layers[:-1], saved, gh if kernel is None else gh @ kernel.T)
+        return jax.tree_util.tree_map(jnp.add, acc, grads + [last]), gx.reshape(xc.shape)
 
     zero = jax.tree_util.tree_map(jnp.zeros_like, layers)
-    chunks = _chunked(x, nsample)
-    grads, gx = jax.lax.scan(chunk, zero, (chunks, _chunked(g, nsample)))
+    grads, gx = jax.lax.scan(chunk, zero, tuple(_chunked(a, nsample) for a in (x, g, arg, u_top)))
     return gx.reshape(-1, nsample, c_in)[:groups], grads
 
 
