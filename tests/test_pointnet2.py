@@ -139,7 +139,7 @@ def test_fused_mlp_gradients_equal_autodiff_of_the_plain_layers(pool, pre, width
     c_in = x.shape[-1]
     fused = P.affine_relu_mlp_max if pool else (
         lambda x, ls: P.affine_relu_mlp(x.reshape(-1, c_in), ls).reshape(40, 8, -1))
-    x = jnp.asarray(x)
+    x, layers = jnp.asarray(x), tuple(layers) if len(widths) == 1 else layers  # either sequence
     out, vjp = jax.vjp(fused, x, layers)
     ref, ref_vjp = jax.vjp(plain, x, layers)
     np.testing.assert_allclose(out, ref, rtol=1e-6, atol=1e-6)

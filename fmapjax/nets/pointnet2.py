@@ -174,7 +174,9 @@ def _mlp_fwd(x, layers):
 
 
 def _mlp_bwd(res, g):
-    return _backward(*res, g)
+    layers, saved = res
+    gx, grads = _backward(layers, saved, g)
+    return gx, type(layers)(grads)
 
 
 affine_relu_mlp.defvjp(_mlp_fwd, _mlp_bwd)
@@ -249,12 +251,12 @@ def _mlp_max_bwd(res, g):
         gh = gh.reshape(-1, gc.shape[-1])
         gk = None if kernel is None else jax.lax.dot_general(h, gh, (((0,), (0,)), ((), ())))
         last = (gk, (gc * uc).sum(0), gc.sum(0))
-        gx, grads = _backward(layers[:-1], saved, gh if kernel is None else gh @ kernel.T)
+        gx, grads = _backward(list(layers[:-1]), saved, gh if kernel is None else gh @ kernel.T)
         return jax.tree_util.tree_map(jnp.add, acc, grads + [last]), gx.reshape(xc.shape)
 
-    zero = jax.tree_util.tree_map(jnp.zeros_like, layers)
+    zero = jax.tree_util.tree_map(jnp.zeros_like, list(layers))
     grads, gx = jax.lax.scan(chunk, zero, tuple(_chunked(a, nsample) for a in (x, g, arg, u_top)))
-    return gx.reshape(-1, nsample, c_in)[:groups], grads
+    return gx.reshape(-1, nsample, c_in)[:groups], type(layers)(grads)
 
 
 affine_relu_mlp_max.defvjp(_mlp_max_fwd, _mlp_max_bwd)
