@@ -155,3 +155,26 @@ def test_learned_consensus_unflips_a_bent_over_scape_pose(data_root, tmp_path):
     vts = datasets.load_vts("SCAPE_a", "mesh055", mesh.n_vertices, data_root)
     R = align.kabsch(align.apply(mesh, a).vertices[vts], ref.vertices[ref_vts])
     assert align.rotation_angle(R) < 30.0
+
+
+def test_aligned_scape_and_faust_agree_on_up_and_forward(data_root, tmp_path):
+    # From the meshes alone (no ground truth: there is none between the two datasets): the
+    # first three SCAPE_a test shapes, as their file aligns them, mapped to FAUST_r's
+    # tr_reg_000 as its file aligns it with the shipped model, and refitted rigidly on that
+    # map. The refit must leave up and forward where the files put them. All 20 shapes:
+    # median 6.6°, one (kneeling mesh070) at 38.6° (docs/RESULTS.md). A file entry turned
+    # 60° more fails it (forward 60.3°); one turned by a half turn would not (the learned
+    # map to a half-turned human is itself left-right flipped, and the refit agrees with it).
+    from fmapjax import align, pretrained
+    from fmapjax.data import datasets, prepare
+
+    faust = align.load_alignments(prepare.alignment_file("FAUST_r"))
+    scape = align.load_alignments(prepare.alignment_file("SCAPE_a"))
+    ref = datasets.load_shape("FAUST_r", "tr_reg_000", data_root)
+    model = pretrained.load()
+    for name in datasets.shape_names("SCAPE_a", "test", data_root)[:3]:
+        a = align.learned_rotation(datasets.load_shape("SCAPE_a", name, data_root), scape[name],
+                                   ref, faust["tr_reg_000"], model, cache_dir=tmp_path)
+        R = a.rotation @ scape[name].rotation.T  # what the map to FAUST_r would still turn
+        up, forward = (float(np.degrees(np.arccos(np.clip(R[i, i], -1, 1)))) for i in (1, 2))
+        assert up < 25.0 and forward < 30.0, (name, up, forward)  # measured: up ≤ 15.5°, whole turn ≤ 17.1°
