@@ -8,7 +8,9 @@ corresponding points gives the rotation between them, and the error of shape i i
 angle of the residual rotation between aligned i and aligned r. The absolute frame of the
 reference is checked against the stored up axis. --write saves the alignments as
 experiments/alignments/NAME.json. Also: the same on randomly rotated copies (seeded, any
-rotation in SO(3)) of every shape, to show the method does not depend on the input frame.
+rotation in SO(3)) of every shape, to show the method does not depend on the input frame;
+and with --cross-check, whether a dataset's file agrees with FAUST_r's frame (no ground
+truth: see the option's help).
 """
 import argparse
 import sys
@@ -37,6 +39,11 @@ ap.add_argument("--learned-consensus", type=int, default=0, metavar="K",
                      "(align.learned_consensus_rotation)")
 ap.add_argument("--flip-check", action="store_true",
                 help="with --learned: also refine from the half turn, keep the lower energy")
+ap.add_argument("--cross-check", action="store_true",
+                help="after the rest: refit every shape of the file, as aligned, to FAUST_r's "
+                     "tr_reg_000 as its file aligns it (align.learned_rotation, shipped model; no "
+                     "ground truth) and report how far the refit turns it: do the datasets' "
+                     "frames agree?")
 args = ap.parse_args()
 common.pin_threads(2)
 warnings.simplefilter("ignore")
@@ -170,4 +177,27 @@ for name in args.datasets:
         errs = np.array(errs)
         print(f"{name} reference, randomly rotated inputs: deviation from the unrotated "
               f"result median {np.median(errs):.1f} deg, max {errs.max():.1f}", flush=True)
+if args.cross_check:
+    import jax
+
+    from fmapjax import pretrained
+    from fmapjax.data.prepare import alignment_file
+
+    model = pretrained.load()
+    faust_ref = D.load_shape("FAUST_r", "tr_reg_000", root)
+    faust_al = align.load_alignments(alignment_file("FAUST_r"))["tr_reg_000"]
+    for name in args.datasets:
+        table = align.load_alignments(alignment_file(name))
+        turns, ups = {}, {}
+        for s, a in table.items():
+            R = align.learned_rotation(D.load_shape(name, s, root), a, faust_ref, faust_al, model,
+                                       "FAUST_r/tr_reg_000").rotation @ a.rotation.T
+            turns[s], ups[s] = angle(R), float(np.degrees(np.arccos(np.clip(R[1, 1], -1, 1))))
+            jax.clear_caches()
+        t = np.array(list(turns.values()))
+        worst = max(turns, key=turns.get)
+        print(f"{name} file vs FAUST_r/tr_reg_000, learned refit (no ground truth): turn median "
+              f"{np.median(t):.1f} deg, max {t.max():.1f} ({worst}), >30 deg: {(t > 30).sum()}; "
+              f"up moved: median {np.median(list(ups.values())):.1f}, max {max(ups.values()):.1f}",
+              flush=True)
 print(common.machine())

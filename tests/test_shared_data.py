@@ -162,7 +162,7 @@ def test_aligned_scape_and_faust_agree_on_up_and_forward(data_root, tmp_path):
     # first three SCAPE_a test shapes, as their file aligns them, mapped to FAUST_r's
     # tr_reg_000 as its file aligns it with the shipped model, and refitted rigidly on that
     # map. The refit must leave up and forward where the files put them. All 20 shapes:
-    # median 6.6°, one (kneeling mesh070) at 38.6° (docs/RESULTS.md). A file entry turned
+    # median 6.5°, one (kneeling mesh070) at 38.6° (docs/RESULTS.md). A file entry turned
     # 60° more fails it (forward 60.3°); one turned by a half turn would not (the learned
     # map to a half-turned human is itself left-right flipped, and the refit agrees with it).
     from fmapjax import align, pretrained
