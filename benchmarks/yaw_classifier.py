@@ -31,6 +31,7 @@ import numpy as np  # noqa: E402
 import optax  # noqa: E402
 
 from fmapjax import align  # noqa: E402
+from fmapjax.mesh import rotation_matrix  # noqa: E402
 from fmapjax.data import datasets as D  # noqa: E402
 
 root = common.data_root()
@@ -48,21 +49,22 @@ def load(ds, split="all"):
         w = align.vertex_weights(a)
         x = a.vertices - (w[:, None] * a.vertices).sum(0)
         x = x / np.sqrt((w * (x ** 2).sum(1)).sum())
-        out[s] = (x.astype(np.float32), w, m, al[s])
+        out[s] = (x.astype(np.float32), w)
     return out
 faust_tr = load("FAUST_r", "train")
 print("loaded", len(faust_tr), flush=True)
-def yaw(t):
-    c, s = np.cos(t), np.sin(t)
-    return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
 def tilt(rng, deg):
-    ax = rng.normal(size=3); ax[1] = 0; ax /= np.linalg.norm(ax)
-    t = np.deg2rad(rng.uniform(0, deg)); K = np.array([[0, -ax[2], ax[1]], [ax[2], 0, -ax[0]], [-ax[1], ax[0], 0]])
+    """A rotation by up to `deg` about a random horizontal axis (Rodrigues)."""
+    ax = rng.normal(size=3)
+    ax[1] = 0
+    ax /= np.linalg.norm(ax)
+    t = np.deg2rad(rng.uniform(0, deg))
+    K = np.array([[0, -ax[2], ax[1]], [ax[2], 0, -ax[0]], [-ax[1], ax[0], 0]])
     return np.eye(3) + np.sin(t) * K + (1 - np.cos(t)) * K @ K
 def init(key, widths=(3, 64, 128, 256), head=(512, 256, BINS)):
     ps = []
     dims = list(zip(widths[:-1], widths[1:])) + list(zip((2 * widths[-1],) + head[:-1], head))
-    for i, (a, b) in enumerate(dims):
+    for a, b in dims:
         key, k = jax.random.split(key)
         ps.append((jax.random.normal(k, (a, b)) * np.sqrt(2 / a), jnp.zeros(b)))
     return ps
@@ -82,7 +84,8 @@ def loss_fn(ps, x, y):
     soft = 0.8 * oh + 0.1 * jnp.roll(oh, 1, -1) + 0.1 * jnp.roll(oh, -1, -1)
     return -(soft * jax.nn.log_softmax(logits)).sum(-1).mean()
 tx = optax.adam(1e-3)
-ps = init(jax.random.PRNGKey(0)); opt = tx.init(ps)
+ps = init(jax.random.PRNGKey(0))
+opt = tx.init(ps)
 @jax.jit
 def step(ps, opt, x, y):
     l, g = jax.value_and_grad(loss_fn)(ps, x, y)
@@ -96,20 +99,22 @@ def sample(shape_xyz, w, n, rng):
 def batch(rng, B=32, n=1024):
     xs, ys = [], []
     for _ in range(B):
-        x, w, _, _ = faust_tr[names[rng.integers(len(names))]]
-        lab = rng.integers(BINS); t = 2 * np.pi * (lab + rng.uniform(-0.5, 0.5)) / BINS
-        R = tilt(rng, 12) @ yaw(t)
-        p = sample(x, w, n, rng) @ R.T * rng.uniform(0.9, 1.1, 3)
-        xs.append(p); ys.append(lab)
+        x, w = faust_tr[names[rng.integers(len(names))]]
+        lab = rng.integers(BINS)
+        turn = rotation_matrix("y", 360 * (lab + rng.uniform(-0.5, 0.5)) / BINS)
+        R = tilt(rng, 12) @ turn
+        xs.append(sample(x, w, n, rng) @ R.T * rng.uniform(0.9, 1.1, 3))
+        ys.append(lab)
     return jnp.asarray(np.array(xs), jnp.float32), jnp.asarray(ys)
-steps = args.steps
 t0 = time.time()
-for i in range(steps):
+for i in range(args.steps):
     x, y = batch(rng)
     ps, opt, l = step(ps, opt, x, y)
-    if (i + 1) % 250 == 0: print(i + 1, round(float(l), 3), f"{time.time()-t0:.0f}s", flush=True)
+    if (i + 1) % 250 == 0:
+        print(i + 1, round(float(l), 3), f"{time.time() - t0:.0f}s", flush=True)
 def predict(x, w, rng, reps=8):
-    """yaw (deg) the classifier says was applied to x: mean over reps samples of the circular mean around the top bin."""
+    """(yaw in degrees the classifier reads off x, |circular mean| of its bin probabilities
+    averaged over `reps` point samples, the top bin's probability)."""
     pts = jnp.asarray(np.array([sample(x, w, 1024, rng) for _ in range(reps)]), jnp.float32)
     p = jax.nn.softmax(forward(ps, pts)).mean(0)
     ang = 2 * np.pi * np.arange(BINS) / BINS
@@ -119,11 +124,13 @@ for ds, split in (("FAUST_r", "test"), ("SCAPE_a", "all")):
     data = load(ds, split)
     print(ds, flush=True)
     errs = []
-    for s, (x, w, m, a) in data.items():
+    for s, (x, w) in data.items():
         yhat, conf, pmax = predict(x, w, rng)
-        t = rng.uniform(0, 360); yr, _, _ = predict(x @ yaw(np.deg2rad(t)).T, w, rng)
+        t = rng.uniform(0, 360)
+        yr, _, _ = predict(x @ rotation_matrix("y", t).T, w, rng)
         errs.append(abs((yr - t + 180) % 360 - 180))
-        print(f"  {s}: predicted yaw as aligned {yhat:7.1f}  |z| {conf:.2f} pmax {pmax:.2f}; rotated-by-{t:.0f} err {errs[-1]:.1f}", flush=True)
+        print(f"  {s}: predicted yaw as aligned {yhat:7.1f}  |z| {conf:.2f} pmax {pmax:.2f}; "
+              f"rotated by {t:.0f}: error {errs[-1]:.1f}", flush=True)
     errs = np.array(errs)
     print(f"{ds}: random-yaw recovery error median {np.median(errs):.1f} deg, max {errs.max():.1f}, "
           f">30 deg: {(errs > 30).sum()} of {len(errs)}")

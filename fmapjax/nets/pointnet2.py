@@ -251,7 +251,7 @@ def _mlp_max_bwd(res, g):
         gh = gh.reshape(-1, gc.shape[-1])
         gk = None if kernel is None else jax.lax.dot_general(h, gh, (((0,), (0,)), ((), ())))
         last = (gk, (gc * uc).sum(0), gc.sum(0))
-        gx, grads = _backward(list(layers[:-1]), saved, gh if kernel is None else gh @ kernel.T)
+        gx, grads = _backward(layers[:-1], saved, gh if kernel is None else gh @ kernel.T)
         return jax.tree_util.tree_map(jnp.add, acc, grads + [last]), gx.reshape(xc.shape)
 
     zero = jax.tree_util.tree_map(jnp.zeros_like, list(layers))
