@@ -26,7 +26,8 @@ class DataConfig:
     'none' (as stored), or 'random' (a seeded random rotation per shape: the ablation);
     net_area: the area shapes are scaled to before the network (0.5 ≈ a height-1 human,
     the scale the default radii expect); evals: 'raw' (of the unit-area shape) or 'max'
-    (divided by the largest of the k)."""
+    (divided by the largest of the k); yaw_jitter: degrees of random turn about up per
+    sampled shape in training (`prepare.sample_batch`; 0, the paper: none)."""
 
     dataset: str = "FAUST_r"
     split: str = "train"
@@ -35,6 +36,7 @@ class DataConfig:
     alignment: str = "file"
     net_area: float = 0.5
     evals: str = "raw"
+    yaw_jitter: float = 0.0
 
 
 @dataclasses.dataclass(frozen=True)

@@ -10,9 +10,10 @@ import jax
 import numpy as np
 import pytest
 
-from fmapjax import cli, config as C, pretrained, train
+from fmapjax import align, cli, config as C, pretrained, train
 from fmapjax.data import datasets, prepare, synthetic
 from fmapjax.errors import DataError, InputError
+from fmapjax.mesh import rotation_matrix
 
 TINY = ['data.dataset="GEN"', 'data.alignment="none"', "data.n_points=300", "data.k=10",
         "train.batch=2", "train.log_every=1", "eval.zoomout_k=20", "eval.zoomout_step=5",
@@ -64,9 +65,6 @@ def test_generic_dataset_splits_and_ground_truth(gen_root):
 
 
 def test_alignment_from_a_users_file(tmp_path):
-    from fmapjax import align
-    from fmapjax.mesh import rotation_matrix
-
     path = tmp_path / "mine.json"
     R = rotation_matrix("y", 30.0)
     align.save_alignments(path, {"a": align.Alignment(R, 0.5, "by hand")})
@@ -87,6 +85,17 @@ def test_batches_are_a_function_of_seed_and_step(gen_root, tmp_path):
     assert a["xyz1"].shape == (2, 300, 3) and a["evecs_trans1"].shape == (2, 10, 300)
     assert all(np.array_equal(a[k], b[k]) for k in a)
     assert not np.array_equal(a["xyz1"], c["xyz1"])
+    # yaw jitter turns each sampled shape about +y alone, by its own angle within the bound;
+    # pairs, points and bases stay those of the unjittered batch
+    j = prepare.sample_batch(shapes, 2, 300, seed=0, step=5, yaw_jitter=20.0)
+    assert all(np.array_equal(a[k], j[k]) for k in a if not k.startswith("xyz"))
+    for key in ("xyz1", "xyz2"):
+        for x, y in zip(a[key], j[key]):
+            np.testing.assert_allclose(y[:, 1], x[:, 1], atol=1e-6)
+            R = align.kabsch(x, y)
+            yaw = np.degrees(np.arctan2(R[0, 2], R[0, 0]))
+            np.testing.assert_allclose(y, x @ rotation_matrix("y", yaw).T, atol=1e-5)
+            assert 0.01 < abs(yaw) <= 20.0, yaw
     # scaled columns of evecs_trans project the constant like the full basis does
     s = shapes[0]
     full = s.evecs_trans @ np.ones(s.xyz.shape[0])

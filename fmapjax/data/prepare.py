@@ -18,7 +18,8 @@ from fmapjax import align
 from fmapjax.config import DataConfig
 from fmapjax.data import datasets
 from fmapjax.errors import DataError
-from fmapjax.mesh import Mesh, center, normalise, random_rotation, scale_to_area
+from fmapjax.mesh import (Mesh, center, normalise, random_rotation, rotation_matrix,
+                          scale_to_area)
 from fmapjax.spectral import cached_eigenpairs
 
 
@@ -95,10 +96,17 @@ def prepare(config: DataConfig, split: str | None = None, root=None, cache_dir=N
                           config, cache_dir) for n in it]
 
 
-def sample_batch(shapes: list[Shape], batch: int, n_points: int, seed: int, step: int) -> dict:
+def sample_batch(shapes: list[Shape], batch: int, n_points: int, seed: int, step: int,
+                 yaw_jitter: float = 0.0) -> dict:
     """B random pairs (i ≠ j) with n_points random vertices each, as the train step wants:
-    xyz1/2 (B, N, 3), evecs_trans1/2 (B, k, N) scaled by n/N, evals1/2 (B, k)."""
+    xyz1/2 (B, N, 3), evecs_trans1/2 (B, k, N) scaled by n/N, evals1/2 (B, k).
+
+    yaw_jitter > 0: each sampled shape is turned about up (+y, through its centroid) by its
+    own uniform random angle in [−yaw_jitter, yaw_jitter] degrees, so that training meets
+    the frame errors of automatic alignment. The angles come from a stream of their own,
+    so pairs and points do not depend on yaw_jitter (0, the paper: no turn)."""
     rng = np.random.default_rng([seed, step])
+    yaw_rng = np.random.default_rng([seed, step, 1])
     out = {key: [] for key in ("xyz1", "xyz2", "evecs_trans1", "evecs_trans2", "evals1",
                                "evals2")}
     for _ in range(batch):
@@ -106,7 +114,10 @@ def sample_batch(shapes: list[Shape], batch: int, n_points: int, seed: int, step
         for tag, s in (("1", shapes[i]), ("2", shapes[j])):
             n = s.xyz.shape[0]
             idx = rng.choice(n, n_points, replace=n < n_points)
-            out["xyz" + tag].append(s.xyz[idx])
+            xyz = s.xyz[idx]
+            if yaw_jitter > 0:
+                xyz = xyz @ rotation_matrix("y", yaw_rng.uniform(-yaw_jitter, yaw_jitter)).T
+            out["xyz" + tag].append(xyz)
             out["evecs_trans" + tag].append(s.evecs_trans[:, idx] * (n / n_points))
             out["evals" + tag].append(s.evals)
     return {key: np.stack(v).astype(np.float32) for key, v in out.items()}
