@@ -250,11 +250,13 @@ def test_steps_through_the_regularised_layer_lower_the_loss(limb_batch):
     assert np.isfinite(history).all() and history[-1] < 0.5 * history[0], history[::10]
 
 
-@pytest.mark.xfail(reason="open (issue 4): the paper's unsupervised loss does not single out the "
-                          "true map of this pair: 200 steps lower the loss ~450x and leave the "
-                          "full-mesh map at ~35 (untrained ~36); the true fmap's loss is 5.35, "
-                          "and training through the regularised layer reaches 0.36 with wrong "
-                          "maps (benchmarks/RESULTS.md, 'The overfit test')",
+@pytest.mark.xfail(reason="open (issue 4): on one aligned generated pair the untrained "
+                          "network's map already follows xyz, its error set by how well "
+                          "conditioned its random features are. Here 200 steps leave ~35 "
+                          "(untrained ~36); 400 steps at lr 1e-3 on fresh samples, from 6 "
+                          "inits, bring it under 0.6x the untrained map in 0/6 (full meshes) "
+                          "and 3/6 (training density): python benchmarks/overfit_pair.py; "
+                          "benchmarks/RESULTS.md, 'The overfit test'",
                    strict=False)
 def test_overfitting_a_pair_improves_the_map(limb_pair, limb_batch):
     s1, s2, gt = limb_pair
