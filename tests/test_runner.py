@@ -89,13 +89,17 @@ def test_batches_are_a_function_of_seed_and_step(gen_root, tmp_path):
     # pairs, points and bases stay those of the unjittered batch
     j = prepare.sample_batch(shapes, 2, 300, seed=0, step=5, yaw_jitter=20.0)
     assert all(np.array_equal(a[k], j[k]) for k in a if not k.startswith("xyz"))
+    yaws = []
     for key in ("xyz1", "xyz2"):
         for x, y in zip(a[key], j[key]):
             np.testing.assert_allclose(y[:, 1], x[:, 1], atol=1e-6)
             R = align.kabsch(x, y)
-            yaw = np.degrees(np.arctan2(R[0, 2], R[0, 0]))
-            np.testing.assert_allclose(y, x @ rotation_matrix("y", yaw).T, atol=1e-5)
-            assert 0.01 < abs(yaw) <= 20.0, yaw
+            yaws.append(np.degrees(np.arctan2(R[0, 2], R[0, 0])))
+            np.testing.assert_allclose(y, x @ rotation_matrix("y", yaws[-1]).T, atol=1e-5)
+    assert all(0.01 < abs(y) <= 20.0 for y in yaws) and len(set(np.round(yaws, 3))) == 4, yaws
+    for bad in (-5.0, float("nan")):
+        with pytest.raises(InputError, match="data.yaw_jitter"):
+            prepare.sample_batch(shapes, 2, 300, seed=0, step=5, yaw_jitter=bad)
     # scaled columns of evecs_trans project the constant like the full basis does
     s = shapes[0]
     full = s.evecs_trans @ np.ones(s.xyz.shape[0])

@@ -17,7 +17,7 @@ import numpy as np
 from fmapjax import align
 from fmapjax.config import DataConfig
 from fmapjax.data import datasets
-from fmapjax.errors import DataError
+from fmapjax.errors import DataError, InputError
 from fmapjax.mesh import (Mesh, center, normalise, random_rotation, rotation_matrix,
                           scale_to_area)
 from fmapjax.spectral import cached_eigenpairs
@@ -105,6 +105,8 @@ def sample_batch(shapes: list[Shape], batch: int, n_points: int, seed: int, step
     own uniform random angle in [−yaw_jitter, yaw_jitter] degrees, so that training meets
     the frame errors of automatic alignment. The angles come from a stream of their own,
     so pairs and points do not depend on yaw_jitter (0, the paper: no turn)."""
+    if not 0 <= yaw_jitter <= 180:  # also rejects NaN
+        raise InputError(f"data.yaw_jitter={yaw_jitter}: use degrees in [0, 180]")
     rng = np.random.default_rng([seed, step])
     yaw_rng = np.random.default_rng([seed, step, 1])
     out = {key: [] for key in ("xyz1", "xyz2", "evecs_trans1", "evecs_trans2", "evals1",
