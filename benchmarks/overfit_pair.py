@@ -2,16 +2,17 @@
 the evidence behind the xfail of `tests/test_pointnet2.py::test_overfitting_a_pair_improves_the_map`.
 
     python benchmarks/overfit_pair.py [--angle 40] [--inits 1 2 3 4 5 6] [--steps 400]
-                                      [--lr 1e-3]
+                                      [--lr 1e-3] [--points 512]
 
 The test's SMALL network and pair (limb of 1500 vertices, straight, against one of 1600
 vertices bent by --angle degrees), the paper's loss (E3 on evals divided by their max,
-weight 1) with lstsq fmaps, fresh 512-point samples every step, Adam at --lr decayed by
-a cosine over --steps. For each init (the network's and the samples' seed), the mean
-geodesic error ×100 (unit: the limb's length ≈ 2) of the map before and after training:
+weight 1) with lstsq fmaps, fresh --points-point samples every step drawn as training draws
+them (`prepare.sample_batch`), Adam at --lr decayed by a cosine over --steps. For each
+init (the network's and the samples' seed), the mean geodesic error
+×100 (unit: the limb's length ≈ 2) of the map before and after training:
 - full: features of the full meshes, lstsq fmap (what the test reads);
-- sampled: `pipeline.sampled_projection` at the training density (16 samples of 512
-  points per shape), lstsq fmap;
+- sampled: `pipeline.sampled_projection` at the training density (16 samples of
+  --points points per shape), lstsq fmap;
 - sampled+res: the same projections, resolvent-penalised fmap (alpha 1, the library's
   inference default).
 """
@@ -20,7 +21,6 @@ import sys
 import time
 import warnings
 from pathlib import Path
-from types import SimpleNamespace
 
 sys.path.insert(0, str(Path(__file__).parent))
 import common  # noqa: E402
@@ -30,6 +30,7 @@ ap.add_argument("--angle", type=float, default=40.0)
 ap.add_argument("--inits", type=int, nargs="+", default=[1, 2, 3, 4, 5, 6])
 ap.add_argument("--steps", type=int, default=400)
 ap.add_argument("--lr", type=float, default=1e-3)
+ap.add_argument("--points", type=int, default=512)
 args = ap.parse_args()
 warnings.simplefilter("ignore")
 
@@ -40,43 +41,33 @@ import optax  # noqa: E402
 
 from fmapjax import evaluate, fmap, geodesics, losses, mesh as M, pipeline, train  # noqa: E402
 from fmapjax.data import synthetic  # noqa: E402
+from fmapjax.align import IDENTITY  # noqa: E402
+from fmapjax.config import DataConfig  # noqa: E402
+from fmapjax.data.prepare import prepare_shape, sample_batch  # noqa: E402
 from fmapjax.nets.pointnet2 import PointNet2Config  # noqa: E402
-from fmapjax.spectral import eigenpairs  # noqa: E402
 
 SMALL = PointNet2Config(npoint=(128, 64, 16, 8), nsample=(16, 16, 16, 8),
                         sa_mlp=((16, 16, 32), (32, 32, 64), (64, 64, 128), (128, 128, 128)),
                         fp_mlp=((128, 128), (128, 128), (128, 64), (64, 64, 64)), out_dim=64)
-K, N = 20, 512
+K, N = 20, args.points
 
 g1, g2 = synthetic.limb(1500, angle=0.0, seed=1), synthetic.limb(1600, angle=args.angle, seed=2)
 gt = synthetic.ground_truth_p2p(g1, g2)
-m1, m2 = M.normalise(g1.mesh), M.normalise(g2.mesh)
-shapes = []
-for g, m in ((g1, m1), (g2, m2)):
-    sp = eigenpairs(m, K)
-    shapes.append(SimpleNamespace(xyz=g.mesh.vertices.astype(np.float32), spectrum=sp,
-                                  evecs_trans=sp.evecs_trans, evals=sp.evals / sp.evals[-1]))
+shapes = [prepare_shape(name, g.mesh, IDENTITY,  # at the limb's own scale (SMALL's radii)
+                        DataConfig(k=K, evals="max", net_area=M.area(g.mesh)))
+          for name, g in (("straight", g1), ("bent", g2))]
+m1, m2 = shapes[0].mesh, shapes[1].mesh
 sources = np.unique(gt)
 dist1 = np.zeros((m1.n_vertices,) * 2, np.float32)
 dist1[sources] = geodesics.distances(m1, sources)
-
-
-def batch(rng):
-    out = {}
-    for tag, s in zip("12", shapes):
-        idx = rng.choice(len(s.xyz), N, replace=False)
-        out["xyz" + tag] = s.xyz[idx][None]
-        out["evecs_trans" + tag] = (s.evecs_trans[:, idx] * (len(s.xyz) / N))[None]
-        out["evals" + tag] = s.evals[None]
-    return {k: jnp.asarray(v, jnp.float32) for k, v in out.items()}
 
 
 def error(A, B, mask):
     s1, s2 = shapes
     C12 = fmap.solve_penalised(A, B, jnp.asarray(s1.evals, jnp.float32),
                                jnp.asarray(s2.evals, jnp.float32), mask, 1.0)
-    p2p = fmap.to_p2p(C12, jnp.asarray(s1.spectrum.evecs, jnp.float32),
-                      jnp.asarray(s2.spectrum.evecs, jnp.float32))
+    p2p = fmap.to_p2p(C12, jnp.asarray(s1.evecs, jnp.float32),
+                      jnp.asarray(s2.evecs, jnp.float32))
     return evaluate.geodesic_errors(p2p, gt, np.arange(m2.n_vertices), dist1, 1.0).mean()
 
 
@@ -98,9 +89,9 @@ for init in args.inits:
     state = train.init_state(SMALL, tx, jax.random.PRNGKey(init), N)
     before = readings(state.params)
     step = train.make_train_step(SMALL, losses.LossWeights(laplacian=1.0), tx)
-    rng = np.random.default_rng(init)
-    for _ in range(args.steps):
-        state, _ = step(state, batch(rng))
+    for i in range(args.steps):
+        state, _ = step(state, {k: jnp.asarray(v) for k, v in
+                                sample_batch(shapes, 1, N, init, i).items()})
     after = readings(state.params)
     rows.append((before, after))
     print(f"| {init} | " + " | ".join(f"{b:.1f} → {a:.1f}" for b, a in zip(before, after))

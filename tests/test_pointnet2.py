@@ -5,6 +5,9 @@ import optax
 import pytest
 
 from fmapjax import fmap, evaluate, geodesics, losses, mesh as M, train
+from fmapjax.align import IDENTITY
+from fmapjax.config import DataConfig
+from fmapjax.data.prepare import prepare_shape, sample_batch
 from fmapjax.errors import InputError
 from fmapjax.nets import pointnet2 as P
 from fmapjax.spectral import eigenpairs
@@ -182,16 +185,12 @@ def test_default_config_is_the_papers():
     assert c.out_dim == 128 and c.norm == "affine"
 
 
-def make_batch(s1, s2, n_points, k, rng):
-    m1, m2 = M.normalise(s1.mesh), M.normalise(s2.mesh)
-    out = {}
-    for tag, m, sp in (("1", s1.mesh, eigenpairs(m1, k)), ("2", s2.mesh, eigenpairs(m2, k))):
-        idx = rng.choice(m.n_vertices, n_points, replace=False)
-        out["xyz" + tag] = jnp.asarray(m.vertices[idx][None], jnp.float32)
-        et = sp.evecs_trans[:, idx] * (m.n_vertices / n_points)
-        out["evecs_trans" + tag] = jnp.asarray(et[None], jnp.float32)
-        out["evals" + tag] = jnp.asarray(sp.evals[None] / sp.evals[-1], jnp.float32)
-    return out
+def limb_shapes(s1, s2, k):
+    """The pair prepared as training prepares shapes, at its own scale (the SMALL radii's),
+    evals divided by their max."""
+    return [prepare_shape(name, s.mesh, IDENTITY,
+                          DataConfig(k=k, evals="max", net_area=M.area(s.mesh)))
+            for name, s in (("straight", s1), ("bent", s2))]
 
 
 def learned_error(cfg, params, s1, s2, gt, k):
@@ -216,7 +215,8 @@ def map_error(p2p_21, m1, m2, gt):
 @pytest.fixture(scope="module")
 def limb_batch(limb_pair):
     s1, s2, _ = limb_pair
-    return make_batch(s1, s2, 512, 20, np.random.default_rng(0))
+    batch = sample_batch(limb_shapes(s1, s2, 20), 1, 512, seed=0, step=0)
+    return {key: jnp.asarray(v) for key, v in batch.items()}
 
 
 def _train(batch, steps, lr, laplacian):
@@ -252,10 +252,10 @@ def test_steps_through_the_regularised_layer_lower_the_loss(limb_batch):
 
 @pytest.mark.xfail(reason="open (issue 4): on one aligned generated pair the untrained "
                           "network's map already follows xyz, its error set by how well "
-                          "conditioned its random features are. Here 200 steps leave ~35 "
-                          "(untrained ~36); 400 steps at lr 1e-3 on fresh samples, from 6 "
+                          "conditioned its random features are. Here 200 steps leave 41 "
+                          "(untrained 36); 400 steps at lr 1e-3 on fresh samples, from 6 "
                           "inits, bring it under 0.6x the untrained map in 0/6 (full meshes) "
-                          "and 3/6 (training density): python benchmarks/overfit_pair.py; "
+                          "and 3-4/6 (training density): python benchmarks/overfit_pair.py; "
                           "benchmarks/RESULTS.md, 'The overfit test'",
                    strict=False)
 def test_overfitting_a_pair_improves_the_map(limb_pair, limb_batch):
