@@ -80,6 +80,20 @@ def to_file_indices(p2p_21, mesh1, mesh2):
     return out
 
 
+def _read_input(path, role: str, rest: str):
+    """Read an input mesh; one in several pieces is used by its largest
+    (`mesh.largest_component`), and a line says so, ending with `rest`."""
+    from fmapjax.mesh import area, largest_component, read_mesh
+
+    mesh = read_mesh(path)
+    part, count = largest_component(mesh)
+    if count > 1:
+        print(f"  {role} {path}: {count} connected components; using the largest "
+              f"({part.n_vertices} of {mesh.n_vertices} vertices, "
+              f"{area(part) / area(mesh):.1%} of the area); {rest}")
+    return part
+
+
 def _load_model(checkpoint):
     """(params, config, label) from a run folder, a pretrained folder, or the default."""
     from fmapjax import pretrained, train
@@ -136,10 +150,11 @@ def _match(args) -> int:
     import numpy as np
 
     from fmapjax import align
-    from fmapjax.mesh import read_mesh
     from fmapjax.pipeline import AxiomaticConfig, match_axiomatic
 
-    src, tgt = read_mesh(args.src), read_mesh(args.tgt)
+    src = _read_input(args.src, "SRC", "the map lands on it only")
+    tgt = _read_input(args.tgt, "TGT", "the other pieces' vertices take the match of "
+                                       "their nearest vertex on it")
     t0 = time.perf_counter()
     method = args.method
     if method == "auto":
@@ -192,12 +207,13 @@ def _match(args) -> int:
         shown1, shown2 = s1.mesh, s2.mesh
     wall = time.perf_counter() - t0
     prefix = Path(args.out)
-    written = _write_map(prefix, to_file_indices(p2p, src, tgt))
+    p2p_file = to_file_indices(p2p, src, tgt)
+    written = _write_map(prefix, p2p_file)
     if args.png:
         png = prefix.with_name(prefix.name + ".png")
         _colour_png(png, shown1, shown2, p2p)
         written.append(png)
-    print(f"matched {tgt.n_vertices} vertices of {args.tgt} to {args.src} ({method}) in "
+    print(f"matched {len(p2p_file)} vertices of {args.tgt} to {args.src} ({method}) in "
           f"{wall:.2f} s (" + ", ".join(f"{k} {v:.2f} s" for k, v in seconds.items()) + ")")
     for p in written:
         print(f"  wrote {p}")
@@ -323,14 +339,14 @@ def _eval(args) -> int:
 
 def _align(args) -> int:
     from fmapjax import align
-    from fmapjax.mesh import read_mesh
 
-    reference = read_mesh(args.reference)
+    fitted = "the rotation is fitted on it"
+    reference = _read_input(args.reference, "reference", fitted)
     model = _load_model(args.checkpoint)[:2] if args.learned else None
     ref_name = Path(args.reference).name
     results = {}
     for path in args.meshes:
-        mesh = read_mesh(path)
+        mesh = _read_input(path, "mesh", fitted)
         a = align.reference_rotation(mesh, reference, align.IDENTITY, ref_name, args.cache_dir)
         if model is not None:
             a = align.learned_rotation(mesh, a, reference, align.IDENTITY, model, ref_name,

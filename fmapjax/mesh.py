@@ -77,6 +77,41 @@ def nonmanifold_edge_count(faces: np.ndarray) -> int:
     return int((counts > 2).sum())
 
 
+def components(mesh: Mesh) -> np.ndarray:
+    """(n,) int64 label of each vertex's connected component (vertices joined by edges)."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    e = edges(mesh.faces)
+    n = mesh.n_vertices
+    graph = coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n))
+    return connected_components(graph, directed=False)[1].astype(np.int64)
+
+
+def largest_component(mesh: Mesh) -> tuple[Mesh, int]:
+    """(the connected component of largest area, number of components). The component's
+    `kept` maps its rows to the rows of `mesh`'s file (composed with `mesh.kept`), so
+    outputs promising a line per file vertex still map back; its vertices keep their
+    order. `mesh` itself when it is connected.
+
+    Why: a scan's floating debris, even a few faces, adds zero eigenvalues and eigenvectors
+    supported on the debris alone, so a spectral map of the whole file is wrong everywhere.
+    """
+    label = components(mesh)
+    count = int(label.max()) + 1
+    if count == 1:
+        return mesh, 1
+    per = np.bincount(label[mesh.faces[:, 0]], weights=face_areas(mesh.vertices, mesh.faces),
+                      minlength=count)
+    keep = label == int(per.argmax())
+    rows = np.flatnonzero(keep)
+    remap = np.full(mesh.n_vertices, -1, dtype=np.int64)
+    remap[rows] = np.arange(rows.size)
+    faces = remap[mesh.faces[keep[mesh.faces[:, 0]]]]
+    kept = rows if mesh.kept is None else mesh.kept[rows]
+    return mesh.replace(vertices=mesh.vertices[rows], faces=faces, kept=kept), count
+
+
 # --------------------------------------------------------------------------------------
 # Validation and I/O
 

@@ -68,6 +68,21 @@ def test_unreferenced_vertices_dropped_with_index_map(tmp_path):
     np.testing.assert_array_equal(m.faces, [[0, 1, 2], [1, 3, 2]])
 
 
+def test_largest_component_keeps_the_largest_area_and_maps_rows_to_the_file(tmp_path):
+    # file rows: 0 unreferenced, 1-4 a small square (more vertices), 5-7 a large triangle
+    text = ("OFF\n8 3 0\n9 9 9\n0 0 0\n0.1 0 0\n0 0.1 0\n0.1 0.1 0\n"
+            "5 0 0\n7 0 0\n5 2 0\n3 1 2 3\n3 2 4 3\n3 5 6 7\n")
+    m = M.read_mesh(write(tmp_path, "two.off", text))
+    assert M.components(m).tolist() == [0, 0, 0, 0, 1, 1, 1]
+    part, count = M.largest_component(m)
+    assert count == 2 and part.name == m.name
+    np.testing.assert_array_equal(part.kept, [5, 6, 7])  # rows of the file
+    np.testing.assert_array_equal(part.vertices, m.vertices[4:])
+    np.testing.assert_array_equal(part.faces, [[0, 1, 2]])
+    whole = M.read_mesh(write(tmp_path, "one.off", TRI))
+    assert M.largest_component(whole) == (whole, 1)
+
+
 def test_nonmanifold_edge_warns(tmp_path):
     text = ("OFF\n5 3 0\n0 0 0\n1 0 0\n0 1 0\n0 -1 0\n0 0 1\n"
             "3 0 1 2\n3 1 0 3\n3 0 1 4\n")

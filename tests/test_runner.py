@@ -199,3 +199,28 @@ def test_match_cli_contract_learned_and_axiomatic(gen_root, tmp_path, capsys):
     assert cli.main(common + ["match", str(tmp_path / "missing.off"), str(tgt), "--out",
                               str(tmp_path / "x")]) == 2
     assert "missing.off: no such file" in capsys.readouterr().err
+
+
+def test_match_cli_uses_the_largest_piece_of_a_mesh_with_debris(gen_root, tmp_path, capsys):
+    from scipy.spatial import cKDTree
+
+    from fmapjax.mesh import read_mesh, validate, write_mesh
+
+    src = gen_root / "GEN" / "off" / "limb_000.off"
+    tgt = read_mesh(gen_root / "GEN" / "off" / "limb_001.off")
+    debris = synthetic.sphere(60, seed=3).mesh  # a scan's floating piece, off to one side
+    v = np.concatenate([tgt.vertices, 0.05 * debris.vertices + [1.5, 0.0, 0.0]])
+    f = np.concatenate([tgt.faces, debris.faces + tgt.n_vertices])
+    dirty = tmp_path / "dirty.off"
+    write_mesh(dirty, validate(v, f))
+    common = ["--cache-dir", str(tmp_path / "cache"), "match", str(src)]
+    assert cli.main(common + [str(gen_root / "GEN" / "off" / "limb_001.off"), "--out",
+                              str(tmp_path / "clean"), "--method", "axiomatic"]) == 0
+    assert cli.main(common + [str(dirty), "--out", str(tmp_path / "dirty"),
+                              "--method", "axiomatic"]) == 0
+    assert "2 connected components; using the largest" in capsys.readouterr().out
+    clean, out = np.load(tmp_path / "clean.npy"), np.load(tmp_path / "dirty.npy")
+    assert out.shape == (len(v),)
+    np.testing.assert_array_equal(out[: tgt.n_vertices], clean)  # the body: as if clean
+    nearest = cKDTree(tgt.vertices).query(v[tgt.n_vertices:])[1]
+    np.testing.assert_array_equal(out[tgt.n_vertices:], clean[nearest])
