@@ -77,6 +77,27 @@ def nonmanifold_edge_count(faces: np.ndarray) -> int:
     return int((counts > 2).sum())
 
 
+def weld(mesh: Mesh) -> tuple[Mesh, int]:
+    """(`mesh` with vertices at exactly the same position merged into their first row,
+    number merged). `kept` maps each row to that first row of the file (composed with
+    `mesh.kept`). `mesh` itself when no two vertices coincide.
+
+    Why: files converted from STL store every triangle with its own three corners, a
+    "soup" that is as many components as triangles to the Laplacian."""
+    _, first, inverse = np.unique(mesh.vertices, axis=0, return_index=True,
+                                  return_inverse=True)
+    merged = mesh.n_vertices - len(first)
+    if merged == 0:
+        return mesh, 0
+    order = np.argsort(first)  # keep the rows in file order
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(order))
+    rows = first[order]
+    faces = rank[inverse.ravel()][mesh.faces]
+    kept = rows if mesh.kept is None else mesh.kept[rows]
+    return mesh.replace(vertices=mesh.vertices[rows], faces=faces, kept=kept), merged
+
+
 def components(mesh: Mesh) -> np.ndarray:
     """(n,) int64 label of each vertex's connected component (vertices joined by edges)."""
     from scipy.sparse import coo_matrix

@@ -83,6 +83,18 @@ def test_largest_component_keeps_the_largest_area_and_maps_rows_to_the_file(tmp_
     assert M.largest_component(whole) == (whole, 1)
 
 
+def test_weld_merges_a_triangle_soup_back_into_the_mesh(tmp_path):
+    m = M.read_mesh(write(tmp_path, "tri.off", TRI))
+    soup = M.validate(m.vertices[m.faces].reshape(-1, 3), np.arange(6).reshape(2, 3))
+    assert M.components(soup).max() == 1  # two pieces as stored
+    welded, merged = M.weld(soup)
+    assert merged == 2 and M.components(welded).max() == 0
+    np.testing.assert_array_equal(welded.kept, [0, 1, 2, 4])  # first row of each position
+    np.testing.assert_array_equal(welded.vertices, soup.vertices[[0, 1, 2, 4]])
+    np.testing.assert_array_equal(welded.vertices[welded.faces], soup.vertices[soup.faces])
+    assert M.weld(m) == (m, 0)
+
+
 def test_nonmanifold_edge_warns(tmp_path):
     text = ("OFF\n5 3 0\n0 0 0\n1 0 0\n0 1 0\n0 -1 0\n0 0 1\n"
             "3 0 1 2\n3 1 0 3\n3 0 1 4\n")

@@ -224,3 +224,25 @@ def test_match_cli_uses_the_largest_piece_of_a_mesh_with_debris(gen_root, tmp_pa
     np.testing.assert_array_equal(out[: tgt.n_vertices], clean)  # the body: as if clean
     nearest = cKDTree(tgt.vertices).query(v[tgt.n_vertices:])[1]
     np.testing.assert_array_equal(out[tgt.n_vertices:], clean[nearest])
+
+
+def test_match_cli_welds_a_triangle_soup(gen_root, tmp_path, capsys):
+    from scipy.spatial import cKDTree
+
+    from fmapjax.mesh import read_mesh, validate, weld, write_mesh
+
+    src = gen_root / "GEN" / "off" / "limb_000.off"
+    tgt = read_mesh(gen_root / "GEN" / "off" / "limb_001.off")
+    soup = validate(tgt.vertices[tgt.faces].reshape(-1, 3),
+                    np.arange(3 * tgt.n_faces).reshape(-1, 3))  # as STL converters write
+    welded = weld(soup)[0]
+    write_mesh(tmp_path / "soup.ply", soup)
+    write_mesh(tmp_path / "welded.off", welded)
+    common = ["--cache-dir", str(tmp_path / "cache"), "match", str(src)]
+    for name in ("soup.ply", "welded.off"):
+        assert cli.main(common + [str(tmp_path / name), "--out", str(tmp_path / name),
+                                  "--method", "axiomatic"]) == 0
+    assert f"merged {len(soup.vertices) - tgt.n_vertices} vertices" in capsys.readouterr().out
+    out, clean = np.load(tmp_path / "soup.ply.npy"), np.load(tmp_path / "welded.off.npy")
+    assert out.shape == (len(soup.vertices),)
+    np.testing.assert_array_equal(out, clean[cKDTree(welded.vertices).query(soup.vertices)[1]])
