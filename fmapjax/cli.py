@@ -378,8 +378,8 @@ def build_parser() -> argparse.ArgumentParser:
                                 "non-rigid 3D shape correspondence.")
     p.add_argument("--version", action="version", version=f"fmapjax {__version__}")
     p.add_argument("--cache-dir", default=None,
-                   help="where spectra and geodesics are cached (default $FMAPJAX_CACHE "
-                        "or ~/.cache/fmapjax)")
+                   help="where spectra, geodesics and compiled programs are cached "
+                        "(default $FMAPJAX_CACHE or ~/.cache/fmapjax)")
     sub = p.add_subparsers(dest="command", required=True)
 
     d = sub.add_parser("demo", help="match two generated shapes and print the measured error")
@@ -450,8 +450,28 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _keep_compiled_programs(cache_dir) -> None:
+    """Keep XLA's compiled programs between runs (JAX's persistent cache) in CACHE/xla,
+    unless JAX_COMPILATION_CACHE_DIR says where (JAX_ENABLE_COMPILATION_CACHE=false: off).
+    Every program is kept, however quick to compile: a repeated `match` of two
+    5000-vertex meshes on the 2-core CPU took 26–29 s without the cache, ~22 s keeping only
+    those over JAX's default 1 s, 11–12 s keeping all (docs/RESULTS.md); ~2 MB a mesh size."""
+    import os
+
+    import jax
+
+    from fmapjax.spectral import default_cache_dir
+
+    if os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+        return
+    jax.config.update("jax_compilation_cache_dir",
+                      str(Path(cache_dir or default_cache_dir()) / "xla"))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+
+
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
+    _keep_compiled_programs(args.cache_dir)
     try:
         return args.run(args)
     except FmapjaxError as exc:
