@@ -246,3 +246,19 @@ def test_match_cli_welds_a_triangle_soup(gen_root, tmp_path, capsys):
     out, clean = np.load(tmp_path / "soup.ply.npy"), np.load(tmp_path / "welded.off.npy")
     assert out.shape == (len(soup.vertices),)
     np.testing.assert_array_equal(out, clean[cKDTree(welded.vertices).query(soup.vertices)[1]])
+
+
+@pytest.mark.parametrize("theirs", [False, True])
+def test_cli_keeps_compiled_programs_in_the_cache_folder(tmp_path, theirs):
+    # A fresh process: JAX sets its persistent cache up once per process. A user's own
+    # JAX_COMPILATION_CACHE_DIR (with JAX's own thresholds) is left alone.
+    import os
+
+    code = ("import sys, jax, jax.numpy as jnp; from fmapjax import cli; "
+            "cli._keep_compiled_programs(sys.argv[1]); jax.jit(lambda x: jnp.sin(x) + 1)(1.0)")
+    env = {k: v for k, v in os.environ.items() if k != "JAX_COMPILATION_CACHE_DIR"}
+    if theirs:
+        env["JAX_COMPILATION_CACHE_DIR"] = str(tmp_path / "theirs")
+    subprocess.run([sys.executable, "-c", code, str(tmp_path / "ours")], env=env, check=True)
+    kept = list((tmp_path / "ours" / "xla").glob("jit__lambda*"))
+    assert len(kept) == (0 if theirs else 1)
