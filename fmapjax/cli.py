@@ -306,8 +306,8 @@ def _eval(args) -> int:
                                k=max(cfg.data.k, cfg.eval.zoomout_k))
     shapes = prepare.prepare(data, args.split, args.data_root, args.cache_dir,
                              _progress("preparing"))
-    vts = {s.name: datasets.load_vts(dataset, s.name, s.mesh.n_vertices, args.data_root)
-           for s in shapes}
+    vts = {s.name: datasets.load_vts(dataset, s.name, s.mesh.n_vertices, args.data_root,
+                                     s.mesh.kept) for s in shapes}
     feats = {s.name: pipeline.learned_features(cfg.net, params, s.xyz, cfg.eval.orders)
              for s in _progress("features")(shapes)}
     dists = {s.name: geodesics.distance_matrix(s.mesh, cache_dir=args.cache_dir)

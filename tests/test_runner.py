@@ -64,6 +64,21 @@ def test_generic_dataset_splits_and_ground_truth(gen_root):
         datasets.shape_names("GEN", "train", gen_root / "nowhere")
 
 
+def test_ground_truth_follows_vertices_dropped_on_reading(tmp_path):
+    # A user's file with an unreferenced vertex first: the .vts lines index file rows.
+    (tmp_path / "U" / "off").mkdir(parents=True)
+    (tmp_path / "U" / "corres").mkdir()
+    (tmp_path / "U" / "off" / "a.off").write_text(
+        "OFF\n5 2 0\n9 9 9\n0 0 0\n1 0 0\n0 1 0\n1 1 0\n3 1 2 3\n3 2 4 3\n")
+    (tmp_path / "U" / "corres" / "a.vts").write_text("5\n2\n4\n")
+    m = datasets.load_shape("U", "a", tmp_path)
+    vts = datasets.load_vts("U", "a", m.n_vertices, tmp_path, m.kept)
+    np.testing.assert_array_equal(m.vertices[vts], [[1, 1, 0], [0, 0, 0], [0, 1, 0]])
+    (tmp_path / "U" / "corres" / "a.vts").write_text("5\n1\n")
+    with pytest.raises(DataError, match="a.vts: 1 points lie on vertices that no face uses"):
+        datasets.load_vts("U", "a", m.n_vertices, tmp_path, m.kept)
+
+
 def test_alignment_from_a_users_file(tmp_path):
     path = tmp_path / "mine.json"
     R = rotation_matrix("y", 30.0)

@@ -108,8 +108,12 @@ def load_shape(name: str, shape: str, root=None) -> Mesh:
     return read_mesh(mesh_path(name, shape, root))
 
 
-def load_vts(name: str, shape: str, n_vertices: int, root=None) -> np.ndarray:
-    """(K,) 0-based ground-truth vertex of each reference point (the file is 1-based)."""
+def load_vts(name: str, shape: str, n_vertices: int, root=None, kept=None) -> np.ndarray:
+    """(K,) 0-based ground-truth vertex of each reference point (the file is 1-based).
+
+    The file indexes the rows of the mesh file; `kept` (the mesh's `Mesh.kept`, when
+    reading dropped unreferenced vertices) turns them into the mesh's rows, and
+    n_vertices is then the mesh's row count. A point on a dropped vertex is an error."""
     path = data_root(root) / name / "corres" / f"{shape}.vts"
     try:
         vts = np.loadtxt(path, dtype=np.int64, ndmin=1)
@@ -118,10 +122,19 @@ def load_vts(name: str, shape: str, n_vertices: int, root=None) -> np.ndarray:
     expected = spec(name).n_reference_points
     if expected is not None and vts.shape != (expected,):
         raise DataError(f"{path}: {vts.shape[0]} lines, expected {expected}")
-    if vts.min() < 1 or vts.max() > n_vertices:
-        raise DataError(f"{path}: indices must be 1..{n_vertices} (1-based), found "
+    n_file = n_vertices if kept is None else max(int(kept.max()) + 1, int(vts.max()))
+    if vts.min() < 1 or vts.max() > n_file:
+        raise DataError(f"{path}: indices must be 1..{n_file} (1-based), found "
                         f"{vts.min()}..{vts.max()}")
-    return vts - 1
+    if kept is None:
+        return vts - 1
+    row = np.full(n_file, -1, dtype=np.int64)
+    row[kept] = np.arange(len(kept))
+    out = row[vts - 1]
+    if (out < 0).any():
+        raise DataError(f"{path}: {int((out < 0).sum())} points lie on vertices that no face "
+                        f"uses (first: line {int(np.flatnonzero(out < 0)[0]) + 1})")
+    return out
 
 
 # --------------------------------------------------------------------------------------
