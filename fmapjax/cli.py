@@ -81,27 +81,14 @@ def to_file_indices(p2p_21, mesh1, mesh2):
 
 
 def _read_input(path, role: str, rest: str):
-    """Read an input mesh as the matching needs it. One in several pieces has its vertices
-    at the same position merged first (`mesh.weld`: an unwelded triangle soup), then is
-    used by its largest piece (`mesh.largest_component`); a line says what was done,
-    ending with `rest`. A connected mesh is used as read."""
-    from fmapjax.mesh import area, largest_component, read_mesh, weld
+    """Read an input mesh, in one piece (`mesh.one_piece`); a line says what was done,
+    ending with `rest` when a piece was left out."""
+    from fmapjax.mesh import one_piece, read_mesh
 
-    mesh = read_mesh(path)
-    part, count = largest_component(mesh)
-    if count == 1:
-        return mesh
-    welded, merged = weld(mesh)
-    if merged:
-        print(f"  {role} {path}: {count} pieces as stored; merged {merged} vertices that "
-              "repeat another's position")
-        mesh = welded
-        part, count = largest_component(mesh)
-    if count > 1:
-        print(f"  {role} {path}: {count} connected components; using the largest "
-              f"({part.n_vertices} of {mesh.n_vertices} vertices, "
-              f"{area(part) / area(mesh):.1%} of the area); {rest}")
-    return part
+    mesh, note, left_out = one_piece(read_mesh(path))
+    if note:
+        print(f"  {role} {path}: {note}" + (f"; {rest}" if left_out else ""))
+    return mesh
 
 
 def _load_model(checkpoint):

@@ -133,6 +133,28 @@ def largest_component(mesh: Mesh) -> tuple[Mesh, int]:
     return mesh.replace(vertices=mesh.vertices[rows], faces=faces, kept=kept), count
 
 
+def one_piece(mesh: Mesh) -> tuple[Mesh, str, int]:
+    """(`mesh` as the spectral pipeline needs it, a note of what was done or '', number
+    of vertices left out). A mesh in several pieces first has its coincident vertices
+    merged (`weld`: a triangle soup), then keeps its piece of largest area
+    (`largest_component`: a scan's debris). `kept` maps the rows back to the file's. A
+    connected mesh is returned as it is."""
+    part, count = largest_component(mesh)
+    if count == 1:
+        return mesh, "", 0
+    notes = []
+    welded, merged = weld(mesh)
+    if merged:
+        notes.append(f"{count} pieces as stored; merged {merged} vertices that repeat "
+                     "another's position")
+        mesh = welded
+        part, count = largest_component(mesh)
+    if count > 1:
+        notes.append(f"{count} connected components; kept the largest ({part.n_vertices} "
+                     f"of {mesh.n_vertices} vertices, {area(part) / area(mesh):.1%} of the area)")
+    return part, "; ".join(notes), mesh.n_vertices - part.n_vertices
+
+
 # --------------------------------------------------------------------------------------
 # Validation and I/O
 

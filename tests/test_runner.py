@@ -64,19 +64,23 @@ def test_generic_dataset_splits_and_ground_truth(gen_root):
         datasets.shape_names("GEN", "train", gen_root / "nowhere")
 
 
-def test_ground_truth_follows_vertices_dropped_on_reading(tmp_path):
-    # A user's file with an unreferenced vertex first: the .vts lines index file rows.
+def test_a_users_dataset_mesh_in_pieces_keeps_its_ground_truth(tmp_path):
+    # File rows: 0 unreferenced, 1-4 a square (the body), 5-7 a small far triangle (debris);
+    # the .vts lines index file rows.
     (tmp_path / "U" / "off").mkdir(parents=True)
     (tmp_path / "U" / "corres").mkdir()
     (tmp_path / "U" / "off" / "a.off").write_text(
-        "OFF\n5 2 0\n9 9 9\n0 0 0\n1 0 0\n0 1 0\n1 1 0\n3 1 2 3\n3 2 4 3\n")
+        "OFF\n8 3 0\n9 9 9\n0 0 0\n1 0 0\n0 1 0\n1 1 0\n5 5 5\n5.1 5 5\n5 5.1 5\n"
+        "3 1 2 3\n3 2 4 3\n3 5 6 7\n")
     (tmp_path / "U" / "corres" / "a.vts").write_text("5\n2\n4\n")
-    m = datasets.load_shape("U", "a", tmp_path)
+    with pytest.warns(UserWarning, match="a.off: 2 connected components; kept the largest"):
+        m = datasets.load_shape("U", "a", tmp_path)
     vts = datasets.load_vts("U", "a", m.n_vertices, tmp_path, m.kept)
     np.testing.assert_array_equal(m.vertices[vts], [[1, 1, 0], [0, 0, 0], [0, 1, 0]])
-    (tmp_path / "U" / "corres" / "a.vts").write_text("5\n1\n")
-    with pytest.raises(DataError, match="a.vts: 1 points lie on vertices that no face uses"):
-        datasets.load_vts("U", "a", m.n_vertices, tmp_path, m.kept)
+    for line in ("1", "7"):  # unreferenced; on the debris
+        (tmp_path / "U" / "corres" / "a.vts").write_text(f"5\n{line}\n")
+        with pytest.raises(DataError, match="a.vts: 1 points lie on vertices left out"):
+            datasets.load_vts("U", "a", m.n_vertices, tmp_path, m.kept)
 
 
 def test_alignment_from_a_users_file(tmp_path):
@@ -233,7 +237,7 @@ def test_match_cli_uses_the_largest_piece_of_a_mesh_with_debris(gen_root, tmp_pa
                               str(tmp_path / "clean"), "--method", "axiomatic"]) == 0
     assert cli.main(common + [str(dirty), "--out", str(tmp_path / "dirty"),
                               "--method", "axiomatic"]) == 0
-    assert "2 connected components; using the largest" in capsys.readouterr().out
+    assert "2 connected components; kept the largest" in capsys.readouterr().out
     clean, out = np.load(tmp_path / "clean.npy"), np.load(tmp_path / "dirty.npy")
     assert out.shape == (len(v),)
     np.testing.assert_array_equal(out[: tgt.n_vertices], clean)  # the body: as if clean

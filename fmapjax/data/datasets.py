@@ -4,20 +4,22 @@ Layout (see the data README): `ROOT/NAME/off/*.off` meshes and `ROOT/NAME/corres
 ground truth (1-based vertex of each shape for every reference point). SHREC'16 partial is
 read in place from `ROOT/SHREC16_partial.zip`: partial shapes (`cuts`, `holes`) with
 `.baryc_gt` ground truth against their class's full `null` shape. The root comes
-from `--data-root` or `$FMAPJAX_DATA`. Shapes are returned as stored; the training and
-evaluation code normalises them (alignment, scale) as its config says.
+from `--data-root` or `$FMAPJAX_DATA`. Shapes are returned as stored, but in one piece
+(`mesh.one_piece`, with a warning naming the file when a user's mesh was not); the
+training and evaluation code normalises them (alignment, scale) as its config says.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import os
+import warnings
 from pathlib import Path
 
 import numpy as np
 
 from fmapjax.errors import DataError
-from fmapjax.mesh import Mesh, read_mesh
+from fmapjax.mesh import Mesh, one_piece, read_mesh
 
 
 @dataclasses.dataclass(frozen=True)
@@ -105,15 +107,21 @@ def mesh_path(name: str, shape: str, root=None) -> Path:
 
 
 def load_shape(name: str, shape: str, root=None) -> Mesh:
-    return read_mesh(mesh_path(name, shape, root))
+    """The shape's mesh in one piece (`mesh.one_piece`); `load_vts(..., kept=mesh.kept)`
+    reads its ground truth in the mesh's rows."""
+    mesh, note, _ = one_piece(read_mesh(mesh_path(name, shape, root)))
+    if note:
+        warnings.warn(f"{mesh.name}: {note}", stacklevel=2)
+    return mesh
 
 
 def load_vts(name: str, shape: str, n_vertices: int, root=None, kept=None) -> np.ndarray:
     """(K,) 0-based ground-truth vertex of each reference point (the file is 1-based).
 
     The file indexes the rows of the mesh file; `kept` (the mesh's `Mesh.kept`, when
-    reading dropped unreferenced vertices) turns them into the mesh's rows, and
-    n_vertices is then the mesh's row count. A point on a dropped vertex is an error."""
+    reading left vertices out: unreferenced, or on a piece `load_shape` left out) turns
+    them into the mesh's rows, and n_vertices is then the mesh's row count. A point on a
+    vertex left out is an error."""
     path = data_root(root) / name / "corres" / f"{shape}.vts"
     try:
         vts = np.loadtxt(path, dtype=np.int64, ndmin=1)
@@ -132,8 +140,9 @@ def load_vts(name: str, shape: str, n_vertices: int, root=None, kept=None) -> np
     row[kept] = np.arange(len(kept))
     out = row[vts - 1]
     if (out < 0).any():
-        raise DataError(f"{path}: {int((out < 0).sum())} points lie on vertices that no face "
-                        f"uses (first: line {int(np.flatnonzero(out < 0)[0]) + 1})")
+        raise DataError(f"{path}: {int((out < 0).sum())} points lie on vertices left out of "
+                        "the mesh (used by no face, or on a piece left out; first: line "
+                        f"{int(np.flatnonzero(out < 0)[0]) + 1})")
     return out
 
 
