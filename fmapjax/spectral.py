@@ -70,33 +70,42 @@ def arpack_ncv(n: int, k: int) -> int:
     return min(n - 1, max(20, min(2 * k + 1, k + 64)))
 
 
-def eigenpairs(mesh: Mesh, k: int) -> Spectrum:
-    """First `k` eigenpairs of L φ = λ M φ by shift-invert Lanczos (float64).
-
-    The shift starts just below zero (L is singular) and grows tenfold on each failure.
-    """
-    if k < 1 or k >= mesh.n_vertices:
-        raise InputError(f"k={k} must be in 1..{mesh.n_vertices - 1} for {mesh.name or 'mesh'}")
-    stiffness, mass = laplacian(mesh)
+def _shift_invert(stiffness, mass: np.ndarray, k: int, ncv: int, name: str):
+    """(evals, evecs) of ARPACK's shift-invert Lanczos; the shift starts just below zero
+    (L is singular) and grows tenfold on each failure."""
     m = sp.diags(mass).tocsc()
     # The shift scales with the spectrum: λ ~ 1/area, so a unit-free relative shift.
     scale = 1.0 / mass.sum()
     # A fixed start vector: ARPACK's default is random, which made repeated solves (and
     # everything trained on them) differ in the last digits.
-    v0 = np.random.default_rng(0).uniform(0.5, 1.5, mesh.n_vertices)
-    ncv = arpack_ncv(mesh.n_vertices, k)
+    v0 = np.random.default_rng(0).uniform(0.5, 1.5, len(mass))
     last = None
     for shift in (1e-5, 1e-4, 1e-3, 1e-2):
         try:
             # tol 1e-8 rather than 1e-10: the same eigenvalues to 3e-15 and residuals of
             # 6e-9 on FAUST_r, 14% faster at k = 200 (benchmarks/RESULTS.md).
-            evals, evecs = spla.eigsh(stiffness, k=k, M=m, sigma=-shift * scale, which="LM",
-                                      tol=1e-8, v0=v0, ncv=ncv)
-            break
+            return spla.eigsh(stiffness, k=k, M=m, sigma=-shift * scale, which="LM",
+                              tol=1e-8, v0=v0, ncv=ncv)
         except (RuntimeError, spla.ArpackError, spla.ArpackNoConvergence) as exc:
             last = exc
+    raise RuntimeError(f"{name}: eigsh failed for every shift ({last})")
+
+
+def eigenpairs(mesh: Mesh, k: int) -> Spectrum:
+    """First `k` eigenpairs of L φ = λ M φ (float64): shift-invert Lanczos, or a dense
+    solve where the mesh is too small for ARPACK's basis (k ≥ n − 1)."""
+    if k < 1 or k >= mesh.n_vertices:
+        raise InputError(f"{mesh.name or 'mesh'}: {mesh.n_vertices} vertices, too few for "
+                         f"{k} eigenpairs (k must be in 1..{mesh.n_vertices - 1}); "
+                         "use a finer mesh")
+    stiffness, mass = laplacian(mesh)
+    ncv = arpack_ncv(mesh.n_vertices, k)
+    if ncv <= k:  # ARPACK needs k < ncv < n
+        import scipy.linalg as la
+
+        evals, evecs = la.eigh(stiffness.toarray(), np.diag(mass), subset_by_index=[0, k - 1])
     else:
-        raise RuntimeError(f"{mesh.name}: eigsh failed for every shift ({last})")
+        evals, evecs = _shift_invert(stiffness, mass, k, ncv, mesh.name)
     order = np.argsort(evals)
     evals, evecs = np.clip(evals[order], 0.0, None), evecs[:, order]
     # Fix each vector's sign so cached and recomputed bases agree.

@@ -77,3 +77,15 @@ def test_distance_matrix_cached(tmp_path):
     np.testing.assert_allclose(d[5], geodesics.distances(m, [5])[0], rtol=1e-6)
     again = geodesics.distance_matrix(m, cache_dir=tmp_path)
     assert isinstance(again, np.memmap)
+
+
+def test_tiny_meshes_dense_solve_and_too_few_vertices_for_k():
+    from fmapjax.errors import InputError
+
+    tiny = synthetic.sphere(40).mesh.replace(name="tiny.off")
+    with pytest.raises(InputError, match=r"tiny.off: 40 vertices, too few for 128 eigenpairs"):
+        spectral.eigenpairs(tiny, 128)
+    lanczos, dense = spectral.eigenpairs(tiny, 37), spectral.eigenpairs(tiny, 39)  # k ≥ n − 1
+    np.testing.assert_allclose(dense.evals[:37], lanczos.evals, rtol=1e-9, atol=1e-9)
+    gram = dense.evecs.T @ (dense.mass[:, None] * dense.evecs)  # M-orthonormal
+    np.testing.assert_allclose(gram, np.eye(39), atol=1e-9)
