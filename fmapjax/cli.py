@@ -44,13 +44,27 @@ def _demo(args) -> int:
     return 0
 
 
+def _out_prefix(out: str) -> Path:
+    """--out as a path whose folder exists and takes files, checked before any work."""
+    import os
+
+    prefix = Path(out)
+    try:
+        prefix.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise FmapjaxError(f"--out {out}: cannot create the folder {prefix.parent} "
+                           f"({exc.strerror})") from None
+    if not os.access(prefix.parent, os.W_OK):
+        raise FmapjaxError(f"--out {out}: the folder {prefix.parent} is not writable")
+    return prefix
+
+
 def _write_map(prefix: Path, p2p_file) -> list[Path]:
     """Write PREFIX.txt (1-based) and PREFIX.npy (0-based) atomically."""
     import os
 
     import numpy as np
 
-    prefix.parent.mkdir(parents=True, exist_ok=True)
     txt, npy = prefix.with_name(prefix.name + ".txt"), prefix.with_name(prefix.name + ".npy")
     for path, write in ((txt, lambda f: np.savetxt(f, p2p_file + 1, fmt="%d")),
                         (npy, lambda f: np.save(f, p2p_file))):
@@ -149,6 +163,7 @@ def _match(args) -> int:
     from fmapjax import align
     from fmapjax.pipeline import AxiomaticConfig, match_axiomatic
 
+    prefix = _out_prefix(args.out)
     src = _read_input(args.src, "SRC", "the map lands on it only")
     tgt = _read_input(args.tgt, "TGT", "the other pieces' vertices take the match of "
                                        "their nearest vertex on it")
@@ -203,7 +218,6 @@ def _match(args) -> int:
         p2p = p2p0 if p2p_zo is None else p2p_zo
         shown1, shown2 = s1.mesh, s2.mesh
     wall = time.perf_counter() - t0
-    prefix = Path(args.out)
     p2p_file = to_file_indices(p2p, src, tgt)
     written = _write_map(prefix, p2p_file)
     if args.png:

@@ -225,6 +225,8 @@ def read_mesh(path: str | os.PathLike) -> Mesh:
     if path.suffix.lower() not in SUPPORTED_SUFFIXES:
         raise MeshError(f"{path}: unsupported format {path.suffix!r}; use one of "
                         f"{', '.join(SUPPORTED_SUFFIXES)}")
+    if path.stat().st_size == 0:  # libigl would print uninitialised bytes for it
+        raise MeshError(f"{path}: empty file")
     try:
         vertices, faces = igl.read_triangle_mesh(str(path))
     except Exception as exc:  # libigl raises RuntimeError with no detail worth keeping

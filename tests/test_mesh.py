@@ -29,6 +29,11 @@ def test_missing_file(tmp_path):
         M.read_mesh(tmp_path / "nope.off")
 
 
+def test_empty_file(tmp_path):
+    with pytest.raises(MeshError, match="empty.off: empty file"):
+        M.read_mesh(write(tmp_path, "empty.off", ""))
+
+
 def test_unreadable_file(tmp_path):
     with pytest.raises(MeshError, match="garbage.off: unreadable"):
         M.read_mesh(write(tmp_path, "garbage.off", "hello world\n"))

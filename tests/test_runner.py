@@ -281,3 +281,14 @@ def test_cli_keeps_compiled_programs_in_the_cache_folder(tmp_path, theirs):
     subprocess.run([sys.executable, "-c", code, str(tmp_path / "ours")], env=env, check=True)
     kept = list((tmp_path / "ours" / "xla").glob("jit__lambda*"))
     assert len(kept) == (0 if theirs else 1)
+
+
+def test_match_cli_checks_the_output_folder_before_any_work(gen_root, tmp_path, capsys):
+    blocker = tmp_path / "a_file"
+    blocker.write_text("not a folder")
+    src = str(gen_root / "GEN" / "off" / "limb_000.off")
+    cache = tmp_path / "cache"
+    assert cli.main(["--cache-dir", str(cache), "match", src, src, "--out",
+                     str(blocker / "x"), "--method", "axiomatic"]) == 2
+    assert f"--out {blocker / 'x'}: cannot create the folder {blocker}" in capsys.readouterr().err
+    assert not list(cache.rglob("*.npz"))  # refused up front: no spectrum was computed
