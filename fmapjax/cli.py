@@ -44,19 +44,18 @@ def _demo(args) -> int:
     return 0
 
 
-def _out_prefix(out: str) -> Path:
-    """--out as a path whose folder exists and takes files, checked before any work."""
+def _writable_folder(folder: Path, flag: str) -> Path:
+    """`folder`, created if need be and checked to take files before any work; errors
+    name the command-line `flag` it came from."""
     import os
 
-    prefix = Path(out)
     try:
-        prefix.parent.mkdir(parents=True, exist_ok=True)
+        folder.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise FmapjaxError(f"--out {out}: cannot create the folder {prefix.parent} "
-                           f"({exc.strerror})") from None
-    if not os.access(prefix.parent, os.W_OK):
-        raise FmapjaxError(f"--out {out}: the folder {prefix.parent} is not writable")
-    return prefix
+        raise FmapjaxError(f"{flag}: cannot create the folder {folder} ({exc.strerror})") from None
+    if not os.access(folder, os.W_OK):
+        raise FmapjaxError(f"{flag}: the folder {folder} is not writable")
+    return folder
 
 
 def _write_map(prefix: Path, p2p_file) -> list[Path]:
@@ -163,7 +162,8 @@ def _match(args) -> int:
     from fmapjax import align
     from fmapjax.pipeline import AxiomaticConfig, match_axiomatic
 
-    prefix = _out_prefix(args.out)
+    prefix = Path(args.out)
+    _writable_folder(prefix.parent, f"--out {args.out}")
     src = _read_input(args.src, "SRC", "the map lands on it only")
     tgt = _read_input(args.tgt, "TGT", "the other pieces' vertices take the match of "
                                        "their nearest vertex on it")
@@ -274,9 +274,9 @@ def _train(args) -> int:
     from fmapjax.data import prepare
 
     cfg = _config(args)
+    run_dir = _writable_folder(Path(args.run_dir or Path("runs") / cfg.name), "--run-dir")
     shapes = prepare.prepare(cfg.data, None, args.data_root, args.cache_dir,
                              _progress("preparing"))
-    run_dir = Path(args.run_dir or Path("runs") / cfg.name)
     if cfg.data.alignment == "file":  # keep the rotations the model was trained with
         import shutil
 
@@ -303,6 +303,7 @@ def _eval(args) -> int:
         raise InputError(f"{args.checkpoint}: a saved model folder; give --out for the results")
     params, cfg = train.load_params(args.checkpoint)
     dataset = args.dataset or cfg.data.dataset
+    out = _writable_folder(Path(args.out or Path(args.checkpoint) / f"eval_{dataset}"), "--out")
     data = dataclasses.replace(cfg.data, dataset=dataset,
                                k=max(cfg.data.k, cfg.eval.zoomout_k))
     shapes = prepare.prepare(data, args.split, args.data_root, args.cache_dir,
@@ -313,8 +314,6 @@ def _eval(args) -> int:
              for s in _progress("features")(shapes)}
     dists = {s.name: geodesics.distance_matrix(s.mesh, cache_dir=args.cache_dir)
              for s in _progress("geodesics")(shapes[:-1])}  # shape 1 of some pair
-    out = Path(args.out or Path(args.checkpoint) / f"eval_{dataset}")
-    out.mkdir(parents=True, exist_ok=True)
     rows, all_before, all_after = [], [], []
     pairs = [(a, b) for i, a in enumerate(shapes) for b in shapes[i + 1:]]
     from tqdm import tqdm
@@ -351,6 +350,7 @@ def _eval(args) -> int:
 def _align(args) -> int:
     from fmapjax import align
 
+    _writable_folder(Path(args.out).parent, f"--out {args.out}")
     fitted = "the rotation is fitted on it"
     reference = _read_input(args.reference, "reference", fitted)
     model = _load_model(args.checkpoint)[:2] if args.learned else None

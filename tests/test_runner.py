@@ -292,3 +292,10 @@ def test_match_cli_checks_the_output_folder_before_any_work(gen_root, tmp_path, 
                      str(blocker / "x"), "--method", "axiomatic"]) == 2
     assert f"--out {blocker / 'x'}: cannot create the folder {blocker}" in capsys.readouterr().err
     assert not list(cache.rglob("*.npz"))  # refused up front: no spectrum was computed
+    cfg_file = tmp_path / "tiny.toml"
+    cfg_file.write_text('name = "tiny"\n')
+    assert cli.main(["--cache-dir", str(cache), "train", str(cfg_file), "--run-dir",
+                     str(blocker / "run"), "--data-root", str(gen_root)]
+                    + [a for o in TINY for a in ("--set", o)]) == 2
+    assert f"--run-dir: cannot create the folder {blocker / 'run'}" in capsys.readouterr().err
+    assert not list(cache.rglob("*.npz"))
