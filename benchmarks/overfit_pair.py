@@ -1,4 +1,4 @@
-"""Unsupervised training on one generated limb pair, read three ways, from several inits:
+"""Unsupervised training on one generated limb pair, read four ways, from several inits:
 the evidence behind the xfail of `tests/test_pointnet2.py::test_overfitting_a_pair_improves_the_map`.
 
     python benchmarks/overfit_pair.py [--angle 40] [--inits 1 2 3 4 5 6] [--steps 400]
@@ -10,7 +10,10 @@ weight 1) with lstsq fmaps, fresh --points-point samples every step drawn as tra
 them (`prepare.sample_batch`), Adam at --lr decayed by a cosine over --steps. For each
 init (the network's and the samples' seed), the mean geodesic error
 ×100 (unit: the limb's length ≈ 2) of the map before and after training:
-- full: features of the full meshes, lstsq fmap (what the test reads);
+- full: features of the full meshes in the file's vertex order, lstsq fmap (what the test
+  reads);
+- full, 8 orders: the same, features averaged over 8 random vertex orders
+  (`pipeline.learned_features`, as inference computes them);
 - sampled: `pipeline.sampled_projection` at the training density (16 samples of
   --points points per shape), lstsq fmap;
 - sampled+res: the same projections, resolvent-penalised fmap (alpha 1, the library's
@@ -74,14 +77,18 @@ def error(A, B, mask):
 def readings(params):
     full = [fmap.project(jnp.asarray(s.evecs_trans, jnp.float32),
                          train.features(SMALL, params, jnp.asarray(s.xyz))) for s in shapes]
+    orders = [fmap.project(jnp.asarray(s.evecs_trans, jnp.float32),
+                           pipeline.learned_features(SMALL, params, s.xyz, 8)) for s in shapes]
     sampled = [pipeline.sampled_projection(SMALL, params, s, K, N, 16, seed=7 + i)
                for i, s in enumerate(shapes)]
-    return error(*full, "none"), error(*sampled, "none"), error(*sampled, "resolvent")
+    return (error(*full, "none"), error(*orders, "none"), error(*sampled, "none"),
+            error(*sampled, "resolvent"))
 
 
 print(f"limb pair bent {args.angle:g} deg, SMALL network, {args.steps} steps, lr {args.lr:g} "
       f"(cosine), fresh {N}-point samples; {common.machine()}")
-print("| init | full: untrained → trained | sampled | sampled+res | s |\n|---|---|---|---|---|")
+print("| init | full: untrained → trained | full, 8 orders | sampled | sampled+res | s |\n"
+      "|---|---|---|---|---|---|")
 rows = []
 for init in args.inits:
     t = time.perf_counter()
@@ -101,4 +108,4 @@ print("| mean | " + " | ".join(f"{x:.1f} → {y:.1f}" for x, y in zip(b.mean(0),
       + " | |")
 print("inits where training lowered the error by 40% or more (trained < 0.6 × untrained): "
       + ", ".join(f"{name} {int((a[:, c] < 0.6 * b[:, c]).sum())}/{len(rows)}"
-                  for c, name in enumerate(("full", "sampled", "sampled+res"))))
+                  for c, name in enumerate(("full", "full 8 orders", "sampled", "sampled+res"))))
