@@ -145,8 +145,8 @@ def one_piece(mesh: Mesh) -> tuple[Mesh, str, int]:
     notes = []
     welded, merged = weld(mesh)
     if merged:
-        notes.append(f"{count} pieces as stored; merged {merged} vertices that repeat "
-                     "another's position")
+        what = "vertex that repeats" if merged == 1 else "vertices that repeat"
+        notes.append(f"{count} pieces as stored; merged {merged} {what} another's position")
         mesh = welded
         part, count = largest_component(mesh)
     if count > 1:
