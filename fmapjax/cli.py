@@ -76,8 +76,8 @@ def _write_map(prefix: Path, p2p_file) -> list[Path]:
 
 def to_file_indices(p2p_21, mesh1, mesh2):
     """Map a p2p_21 on validated meshes back to the rows of their files: one entry per
-    vertex of mesh2's file (a dropped, unreferenced vertex takes its nearest kept vertex's
-    match), each a row of mesh1's file."""
+    vertex of mesh2's file (a vertex left out of mesh2, unreferenced, welded or on another
+    piece, takes the match of the kept vertex nearest to it), each a row of mesh1's file."""
     import numpy as np
     from scipy.spatial import cKDTree
 

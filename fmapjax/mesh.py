@@ -27,8 +27,9 @@ class Mesh:
       faces: (m, 3) int64, 0-based vertex indices.
       name: where the mesh came from (a file path or a generator's name), used in errors.
       kept: (n,) int64, row of each vertex in the source file (after unreferenced vertices
-        were dropped), or None when the rows are the file's own. Outputs that promise "one
-        line per vertex of the file" use it to map back.
+        were dropped, coincident ones welded into their first row, or other pieces left out:
+        `validate`, `one_piece`), or None when the rows are the file's own. Outputs that
+        promise "one line per vertex of the file" use it to map back.
     """
 
     vertices: np.ndarray
