@@ -13,6 +13,7 @@ and with --cross-check, whether a dataset's file agrees with FAUST_r's frame (no
 truth: see the option's help).
 """
 import argparse
+import json
 import sys
 import time
 import warnings
@@ -37,6 +38,13 @@ ap.add_argument("--learned-consensus", type=int, default=0, metavar="K",
                 help="last pass: each shape against the K other shapes aligned most confidently "
                      "so far, by the axiomatic fit + learned pass, scored by the learned energy "
                      "(align.learned_consensus_rotation)")
+ap.add_argument("--agreement", type=int, default=0, metavar="K",
+                help="after the rest: check each shape against the K other shapes aligned most "
+                     "confidently so far, turning it about up where its learned maps disagree "
+                     "with the axiomatic ones (align.agreement_rotation)")
+ap.add_argument("--only", nargs="+", metavar="SHAPE",
+                help="with --agreement: check only these shapes, the rest keep their entries "
+                     "(a measurement: not with --write)")
 ap.add_argument("--flip-check", action="store_true",
                 help="with --learned: also refine from the half turn, keep the lower energy")
 ap.add_argument("--cross-check", action="store_true",
@@ -45,6 +53,8 @@ ap.add_argument("--cross-check", action="store_true",
                      "ground truth) and report how far the refit turns it: do the datasets' "
                      "frames agree?")
 args = ap.parse_args()
+if args.only and (args.write or not args.agreement):
+    ap.error("--only needs --agreement and cannot be written (--write)")
 common.pin_threads(2)
 warnings.simplefilter("ignore")
 
@@ -81,6 +91,7 @@ for name in args.datasets:
     t0 = time.perf_counter()
     if args.from_file:
         auto = align.load_alignments(out)
+        previous = json.loads(out.read_text())["meta"]
     else:
         auto = {s: align.reference_rotation(m, ref_mesh, ref_alignment, f"{ref_ds}/{ref_shape}",
                                             resolve_facing=humans)
@@ -119,6 +130,22 @@ for name in args.datasets:
             auto[s] = align.learned_consensus_rotation(meshes[s], refs, model)
             print(f"  {s}: {auto[s].method} confidence {auto[s].confidence:.2f}", flush=True)
             jax.clear_caches()  # each new pair of mesh sizes compiles anew; keep memory flat
+    if args.agreement:
+        import jax
+
+        from fmapjax import pretrained
+
+        model = pretrained.load()
+        so_far = dict(auto)
+        for s in args.only or shapes:
+            refs = [(p, meshes[p], so_far[p])
+                    for p in align.confident_partners(so_far, s, args.agreement)]
+            auto[s], table = align.agreement_rotation(meshes[s], so_far[s], refs, model)
+            kept = table[len(table) // 2, 1]
+            print(f"  {s}: disagreement kept {kept:.4f}, lowest {table[:, 1].min():.4f} at yaw "
+                  f"{table[table[:, 1].argmin(), 0]:+.0f}"
+                  + (" -> turned" if auto[s] is not so_far[s] else ""), flush=True)
+            jax.clear_caches()
     secs = (time.perf_counter() - t0) / len(shapes)
     if out.exists():  # hand-set entries (benchmarks/hand_align.py) survive a regeneration
         kept = {s: a for s, a in align.load_alignments(out).items() if a.method.startswith("manual")}
@@ -127,13 +154,16 @@ for name in args.datasets:
             print(f"  kept hand-set entries: {', '.join(sorted(kept))}")
     geo = {s: align.geometric_rotation(m) for s, m in meshes.items()}
     if args.write:
+        first = (f"axiomatic map to {ref_ds}/{ref_shape}"
+                 + (f" (itself aligned the same way to {'/'.join(chain)})" if chain else "")
+                 + "; FAUST_r/tr_reg_000 as stored is the common frame (up +y, facing +z);"
+                 " robust Kabsch on the matched points"
+                 + ("; facing sign by the toe vote" if humans else ""))
+        command = " ".join(["python benchmarks/alignment.py"] + sys.argv[1:])
+        if args.from_file:  # this run's passes continue the file's own
+            first, command = previous["method"], previous["command"] + " && " + command
         align.save_alignments(out, auto, meta={
-            "method": ("first pass as in the previous file: " if args.from_file else "")
-                      + f"axiomatic map to {ref_ds}/{ref_shape}"
-                      + (f" (itself aligned the same way to {'/'.join(chain)})" if chain else "")
-                      + "; FAUST_r/tr_reg_000 as stored is the common frame (up +y, facing +z);"
-                      " robust Kabsch on the matched points"
-                      + ("; facing sign by the toe vote" if humans else "")
+            "method": first
                       + (f"; second pass: consensus over {args.consensus} other shapes aligned "
                          "by the first pass and the reference" if args.consensus else "")
                       + ("; then refined by Kabsch on the shipped model's learned map to the "
@@ -144,8 +174,12 @@ for name in args.datasets:
                          f"the {args.learned_consensus} shapes the previous pass was most confident of, "
                          "each estimate and its half turn scored by the mean learned energy "
                          "against them (align.learned_consensus_rotation)"
-                         if args.learned_consensus else ""),
-            "command": " ".join(["python benchmarks/alignment.py"] + sys.argv[1:]), "date": time.strftime("%Y-%m-%d"),
+                         if args.learned_consensus else "")
+                      + (f"; then each shape checked against the {args.agreement} shapes aligned "
+                         "most confidently so far: turned about up where its learned maps "
+                         "disagree with the axiomatic maps (align.agreement_rotation)"
+                         if args.agreement else ""),
+            "command": command, "date": time.strftime("%Y-%m-%d"),
             "ground_truth_used": False})
     # measurement (ground truth used only here)
     ds_ref = ref_shape if ref_ds == name else shapes[0]

@@ -16,6 +16,9 @@ Two methods, composable:
 - `learned_consensus_rotation` (several references): the axiomatic fit and learned pass
   against each, the estimates and their half turns scored by the learned energy against
   all of them; outvotes a reference that maps the shape flipped or in a bad pose.
+- `agreement_rotation` (a veto): the learned maps in turns about up compared with the
+  intrinsic axiomatic maps; turns a frame in which they clearly disagree (a twisted pose
+  fitted in the frame of one part of the body).
 
 `Alignment` carries the rotation, a confidence in [0, 1] and how it was obtained; applying
 one rotates about the area-weighted centroid and leaves the centroid in place.
@@ -30,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fmapjax.errors import DataError
+from fmapjax.errors import DataError, InputError
 from fmapjax.mesh import Mesh, centroid, face_areas
 
 
@@ -308,6 +311,75 @@ def learned_consensus_rotation(mesh: Mesh, references: list[tuple[str, Mesh, Ali
     confidence = 1.0 - energy.min() / rivals.min() if len(rivals) else 0.0
     names = ",".join(name for name, _, _ in references)
     return Alignment(R, float(np.clip(confidence, 0.0, 1.0)), f"learned-consensus:{names}")
+
+
+def map_disagreement(p2p_a: np.ndarray, p2p_b: np.ndarray, target_vertices: np.ndarray) -> float:
+    """Mean distance between where two maps send each vertex: p2p_a, p2p_b (n,) 0-based,
+    both from one shape to the same target; target_vertices (m, 3), in the target's units."""
+    return float(np.linalg.norm(target_vertices[p2p_a] - target_vertices[p2p_b], axis=1).mean())
+
+
+def agreement_rotation(mesh: Mesh, alignment: Alignment,
+                       references: list[tuple[str, Mesh, Alignment]], model,
+                       span: float = 90.0, step: float = 30.0, ratio: float = 1.25,
+                       zoomout_k: int = 60, cache_dir=None) -> tuple[Alignment, np.ndarray]:
+    """Check `alignment` (from `learned_consensus_rotation`, say) against the intrinsic maps,
+    and turn it about up where they refute it.
+
+    For each yaw about up within ±`span`° of `alignment`, in `step`° steps, the learned maps
+    (features on the shape so turned, ZoomOut to `zoomout_k`) to each aligned reference are
+    compared with the axiomatic maps to the same references (`map_disagreement` on the
+    unit-area reference, averaged over the references). The alignment is kept unless its
+    disagreement exceeds `ratio` × the lowest in the window; then the yaw of the lowest wins.
+
+    Why: the features are extrinsic, so in a wrong frame a learned map can be right on part
+    of the body and turned on the rest. On SCAPE_a's twisted `mesh059`, in the frame of its
+    torso, the map to `mesh052` sends each leg to the other one (geodesic error 60 on the
+    lower half, 4.7 on the upper), and neither the energy nor the descriptor residual sees
+    it (docs/RESULTS.md). The axiomatic map does not depend on the frame. Inside the right
+    basin the disagreement is flat over 30–60°, so it judges the basin, not the yaw: hence
+    the veto, not an argmin. The window excludes the half turn, where the learned map is
+    left–right flipped and can agree with an axiomatic map that is flipped too.
+
+    Returns (alignment, (n_yaws, 2) array of yaw in degrees and mean disagreement); the
+    confidence is kept, or on a turn 1 − lowest / kept disagreement.
+    model: (params, ExperimentConfig).
+    """
+    import dataclasses as dc
+
+    from fmapjax.data.prepare import prepare_shape, turned
+    from fmapjax.mesh import rotation_matrix
+    from fmapjax.pipeline import match_axiomatic, match_projections, sampled_projection
+
+    if not (0 < step <= span):
+        raise InputError(f"need 0 < step <= span, got step={step}, span={span}")
+    params, cfg = model
+    k = cfg.data.k
+    data = dc.replace(cfg.data, k=max(k, zoomout_k))
+    refs = [prepare_shape(name, ref, a, data, cache_dir) for name, ref, a in references]
+    A_refs = [sampled_projection(cfg.net, params, r, k) for r in refs]
+    start = prepare_shape("shape", mesh, alignment, data, cache_dir)
+    intrinsic = [match_axiomatic(r.mesh, start.mesh, cache_dir=cache_dir).best for r in refs]
+    n = int(span // step)
+    yaws = step * np.arange(-n, n + 1)  # yaws[n] = 0: the alignment as given
+    curve = []
+    for yaw in yaws:
+        shape = turned(start, rotation_matrix("y", yaw))
+        A = sampled_projection(cfg.net, params, shape, k)
+        curve.append(np.mean([
+            map_disagreement(match_projections(A_ref, r, A, shape, cfg.eval.mask, cfg.eval.alpha,
+                                               zoomout_k, cfg.eval.zoomout_step)[2],
+                             x, r.mesh.vertices)
+            for A_ref, r, x in zip(A_refs, refs, intrinsic)]))
+    curve = np.array(curve)
+    table = np.stack([yaws, curve], axis=1)
+    kept = curve[n]
+    best = int(curve.argmin())
+    if kept <= ratio * curve[best]:
+        return alignment, table
+    R = rotation_matrix("y", yaws[best]) @ alignment.rotation
+    return (Alignment(R, float(1.0 - curve[best] / kept),
+                      f"{alignment.method}+agreement:{yaws[best]:+.0f}"), table)
 
 
 def confident_partners(alignments: dict[str, Alignment], shape: str, k: int) -> list[str]:

@@ -195,10 +195,12 @@ def _match(args) -> int:
                      else align.geometric_rotation(src))
             if args.rotation_tgt:
                 a_tgt = _rotation_arg(args.rotation_tgt)
-            else:  # axiomatic fit to SRC, then the whole-body fit on the learned map
+            else:  # axiomatic fit to SRC, the whole-body fit on the learned map, the check
                 a_tgt = align.reference_rotation(tgt, src, a_src, "SRC", cache_dir=args.cache_dir)
                 a_tgt = align.learned_rotation(tgt, a_tgt, src, a_src, (params, cfg), "SRC",
                                                cache_dir=args.cache_dir)
+                a_tgt = align.agreement_rotation(tgt, a_tgt, [("SRC", src, a_src)], (params, cfg),
+                                                 cache_dir=args.cache_dir)[0]
         for name, a in (("SRC", a_src), ("TGT", a_tgt)):
             print(f"  {name} rotation ({a.method}, confidence {a.confidence:.2f}): "
                   f"{np.round(a.rotation, 3).tolist()}")
@@ -362,13 +364,17 @@ def _align(args) -> int:
         if model is not None:
             a = align.learned_rotation(mesh, a, reference, align.IDENTITY, model, ref_name,
                                        flip_check=args.flip_check, cache_dir=args.cache_dir)
+            a = align.agreement_rotation(mesh, a, [(ref_name, reference, align.IDENTITY)],
+                                         model, cache_dir=args.cache_dir)[0]
         results[Path(path).stem] = a
         print(f"{path}: {a.method}, confidence {a.confidence:.2f}, "
               f"rotation {a.rotation.round(3).tolist()}")
     method = f"axiomatic map to {args.reference} (taken as the common frame), robust Kabsch"
     if model is not None:
         method += (f"; refined by Kabsch on the learned map of {args.checkpoint or 'the shipped model'}"
-                   + (", half-turn checked by the learned energy" if args.flip_check else ""))
+                   + (", half-turn checked by the learned energy" if args.flip_check else "")
+                   + "; turned about up where the learned map disagrees with the axiomatic one "
+                   "(align.agreement_rotation)")
     align.save_alignments(args.out, results, meta={"method": method, "ground_truth_used": False})
     print(f"wrote {args.out}")
     return 0
@@ -441,7 +447,8 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("--out", required=True, help="alignment JSON file to write")
     a.add_argument("--learned", action="store_true",
                    help="refine each rotation by a whole-body fit on the learned map to the "
-                        "reference (align.learned_rotation), as experiments/alignments/ were made")
+                        "reference (align.learned_rotation), then check it against the "
+                        "axiomatic map (align.agreement_rotation)")
     a.add_argument("--flip-check", action="store_true",
                    help="with --learned: also try the half turn about up, keep the lower energy "
                         "(right on FAUST_r, unreliable on SCAPE_a: docs/RESULTS.md)")

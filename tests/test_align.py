@@ -7,7 +7,7 @@ import pytest
 
 from fmapjax import align, mesh as M
 from fmapjax.data import synthetic
-from fmapjax.errors import DataError
+from fmapjax.errors import DataError, InputError
 
 
 def angle(R):
@@ -108,3 +108,14 @@ def test_confident_partners_rank_by_confidence_and_skip_the_shape():
              (("a", 0.1), ("b", 0.9), ("c", 0.5), ("d", 0.7))}
     assert align.confident_partners(table, "b", 2) == ["d", "c"]
     assert align.confident_partners(table, "z", 3) == ["b", "d", "c"]
+
+
+def test_map_disagreement_and_the_agreement_window(reference):
+    v = reference.vertices
+    same = np.arange(len(v))
+    assert align.map_disagreement(same, same, v) == 0.0
+    one = np.zeros(len(v), dtype=int)  # every vertex sent to vertex 0
+    assert np.isclose(align.map_disagreement(same, one, v), np.linalg.norm(v - v[0], axis=1).mean())
+    for step, span in ((0.0, 90.0), (120.0, 90.0), (-30.0, 90.0)):
+        with pytest.raises(InputError, match="step"):
+            align.agreement_rotation(reference, align.IDENTITY, [], None, span=span, step=step)

@@ -178,3 +178,36 @@ def test_aligned_scape_and_faust_agree_on_up_and_forward(data_root, tmp_path):
         R = a.rotation @ scape[name].rotation.T  # what the map to FAUST_r would still turn
         up, forward = (float(np.degrees(np.arccos(np.clip(R[i, i], -1, 1)))) for i in (1, 2))
         assert up < 25.0 and forward < 30.0, (name, up, forward)  # measured: up ≤ 15.5°, whole turn ≤ 17.1°
+
+
+def test_agreement_check_turns_a_twisted_scape_pose_and_keeps_a_right_one(data_root, tmp_path):
+    # SCAPE_a mesh059 stands twisted: the learned consensus fitted it in the frame of its
+    # torso, 74.6° from the whole-body ground truth, where the learned map to mesh052 sends
+    # each leg to the other. Its learned maps disagree with the intrinsic ones there about
+    # twice as much as 90° further round (docs/RESULTS.md), so the check turns it. mesh054's
+    # lowest disagreement lies 30° from its right entry (5.7°; 34.9° there) within the flat
+    # basin of a right frame, so the check must keep it: an argmin would not.
+    from fmapjax import align, pretrained
+    from fmapjax.data import datasets, prepare
+
+    table = align.load_alignments(prepare.alignment_file("SCAPE_a"))
+    ref = align.apply(datasets.load_shape("SCAPE_a", "mesh052", data_root), table["mesh052"])
+    ref_vts = datasets.load_vts("SCAPE_a", "mesh052", ref.n_vertices, data_root)
+    model = pretrained.load()
+    partners = ("mesh052", "mesh053", "mesh061", "mesh064", "mesh067")
+    refs = [(n, datasets.load_shape("SCAPE_a", n, data_root), table[n]) for n in partners]
+    before = {  # the learned-consensus entries of the file before the check (2026-12-15)
+        "mesh059": [[0.10004528, -0.77202036, -0.62767468], [0.98779669, 0.15274736, -0.03042926],
+                    [0.11936766, -0.61697067, 0.77788081]],
+        "mesh054": [[-0.07622839, -0.2452596, -0.96645588], [0.99626906, 0.02059874, -0.08380727],
+                    [0.04046231, -0.96923858, 0.24277434]]}
+    for name, rotation in before.items():
+        mesh = datasets.load_shape("SCAPE_a", name, data_root)
+        entry = align.Alignment(np.array(rotation), 0.03, "learned-consensus")
+        a, table_ = align.agreement_rotation(mesh, entry, [r for r in refs if r[0] != name],
+                                             model, cache_dir=tmp_path)
+        vts = datasets.load_vts("SCAPE_a", name, mesh.n_vertices, data_root)
+        error = align.rotation_angle(align.kabsch(align.apply(mesh, a).vertices[vts],
+                                                  ref.vertices[ref_vts]))
+        assert error < 30.0, (name, error, table_)
+        assert (a is entry) == (name == "mesh054"), (name, a.method)
