@@ -17,9 +17,9 @@ toe vote; with --learned-align, then `align.learned_rotation` with this model). 
 as axiomatic_faust.py.
 
 --dataset SCAPE_a: the model on all 45 pairs of SCAPE_a's test split (F on S), and (c)
-aligns each randomly rotated shape by `align.learned_consensus_rotation` against the 5
-shapes the shipped SCAPE_a file is most confident of (the rule the file was made with,
-applied to the file itself).
+aligns each randomly rotated shape by `align.learned_consensus_rotation` then
+`align.agreement_rotation` against the 5 shapes the shipped SCAPE_a file is most confident
+of (the rule the file was made with, applied to the file itself).
 """
 import argparse
 import sys
@@ -145,6 +145,7 @@ for n in names:
         refs = [(p, D.load_shape(args.dataset, p, root), stored_al[p])
                 for p in align.confident_partners(stored_al, n, 5)]
         a = align.learned_consensus_rotation(m, refs, (params, cfg))
+        a = align.agreement_rotation(m, a, refs, (params, cfg))[0]
         jax.clear_caches()  # each new pair of mesh sizes compiles anew
     else:
         a = align.reference_rotation(m, ref, align.IDENTITY, "FAUST_r/tr_reg_000")
