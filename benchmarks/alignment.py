@@ -76,6 +76,11 @@ def angle(R):
     return float(np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1))))
 
 
+def partners(meshes, table, s, k):
+    """The k shapes of `table` most confidently aligned, as references for shape s."""
+    return [(p, meshes[p], table[p]) for p in align.confident_partners(table, s, k)]
+
+
 for name in args.datasets:
     shapes = D.shape_names(name, root=root)
     ref_ds, ref_shape, chain = REFERENCE[name]
@@ -125,8 +130,7 @@ for name in args.datasets:
         model = pretrained.load()
         so_far = dict(auto)
         for s in shapes:
-            refs = [(p, meshes[p], so_far[p])
-                    for p in align.confident_partners(so_far, s, args.learned_consensus)]
+            refs = partners(meshes, so_far, s, args.learned_consensus)
             auto[s] = align.learned_consensus_rotation(meshes[s], refs, model)
             print(f"  {s}: {auto[s].method} confidence {auto[s].confidence:.2f}", flush=True)
             jax.clear_caches()  # each new pair of mesh sizes compiles anew; keep memory flat
@@ -138,8 +142,7 @@ for name in args.datasets:
         model = pretrained.load()
         so_far = dict(auto)
         for s in args.only or shapes:
-            refs = [(p, meshes[p], so_far[p])
-                    for p in align.confident_partners(so_far, s, args.agreement)]
+            refs = partners(meshes, so_far, s, args.agreement)
             auto[s], table = align.agreement_rotation(meshes[s], so_far[s], refs, model)
             kept = table[len(table) // 2, 1]
             print(f"  {s}: disagreement kept {kept:.4f}, lowest {table[:, 1].min():.4f} at yaw "
