@@ -20,58 +20,22 @@ Two methods, composable:
   intrinsic axiomatic maps; turns a frame in which they clearly disagree (a twisted pose
   fitted in the frame of one part of the body).
 
-`Alignment` carries the rotation, a confidence in [0, 1] and how it was obtained; applying
-one rotates about the area-weighted centroid and leaves the centroid in place.
+`align_to` is the chain `fmapjax match` and `fmapjax align` run: `reference_rotation`, then
+with a model `learned_rotation` and `agreement_rotation`. The rigid-frame type
+(`Alignment`), rigid fits and alignment files live in `fmapjax.frames`.
 """
 
 from __future__ import annotations
 
-import dataclasses
-import json
-import os
-from pathlib import Path
-
 import numpy as np
 
-from fmapjax.errors import DataError, InputError
-from fmapjax.mesh import Mesh, centroid, face_areas
-
-
-@dataclasses.dataclass(frozen=True, eq=False)
-class Alignment:
-    """rotation (3, 3): x ↦ R (x − c) + c puts the shape in the common frame; confidence in
-    [0, 1]; method: how the rotation was obtained ('geometric', 'reference:NAME',
-    'manual', 'identity')."""
-
-    rotation: np.ndarray
-    confidence: float
-    method: str
-
-    def to_json(self) -> dict:
-        return {"rotation": np.round(self.rotation, 8).tolist(),
-                "confidence": round(float(self.confidence), 4), "method": self.method}
-
-    @staticmethod
-    def from_json(entry: dict, where: str = "") -> "Alignment":
-        try:
-            r = np.asarray(entry["rotation"], dtype=np.float64)
-            conf, method = float(entry["confidence"]), str(entry["method"])
-        except (KeyError, TypeError, ValueError) as exc:
-            raise DataError(f"{where}: malformed alignment entry ({exc!r})") from None
-        if r.shape != (3, 3) or not np.allclose(r @ r.T, np.eye(3), atol=1e-5) \
-                or np.linalg.det(r) < 0:
-            raise DataError(f"{where}: 'rotation' is not a 3×3 rotation matrix")
-        return Alignment(r, conf, method)
-
-
-IDENTITY = Alignment(np.eye(3), 1.0, "identity")
-HALF_TURN = np.diag([-1.0, 1.0, -1.0])  # 180° about the up axis (+y)
-
-
-def apply(mesh: Mesh, alignment: Alignment) -> Mesh:
-    """Rotate `mesh` about its centroid by the alignment's rotation."""
-    c = centroid(mesh)
-    return mesh.replace(vertices=(mesh.vertices - c) @ alignment.rotation.T + c)
+from fmapjax.errors import InputError
+from fmapjax.frames import (HALF_TURN, IDENTITY, Alignment, apply, kabsch, nearest_rotation,
+                            rotation_angle)
+from fmapjax.mesh import Mesh, face_areas, rotation_matrix
+from fmapjax.model import Model
+from fmapjax.pipeline import (AxiomaticConfig, fmap_energy, match_axiomatic, match_projections)
+from fmapjax.data.prepare import turned
 
 
 def vertex_weights(mesh: Mesh) -> np.ndarray:
@@ -148,17 +112,6 @@ def geometric_rotation(mesh: Mesh) -> Alignment:
 # Relative: intrinsic matching to a reference, then a robust rigid fit
 
 
-def kabsch(src: np.ndarray, dst: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
-    """(3, 3) rotation R minimising Σ w |R (src − c_s) − (dst − c_d)|² (no reflection)."""
-    w = np.ones(len(src)) if weights is None else weights
-    w = w / w.sum()
-    a = src - (w[:, None] * src).sum(0)
-    b = dst - (w[:, None] * dst).sum(0)
-    u, _, vt = np.linalg.svd((w[:, None] * b).T @ a)
-    d = np.sign(np.linalg.det(u @ vt))
-    return u @ np.diag([1.0, 1.0, d]) @ vt
-
-
 def robust_kabsch(src: np.ndarray, dst: np.ndarray, keep: float = 0.5, iterations: int = 5):
     """Kabsch refit on the `keep` fraction of pairs with the smallest residuals, repeated.
     Returns (R, share of pairs within 10% of the shape's size after the fit)."""
@@ -183,8 +136,6 @@ def reference_rotation(mesh: Mesh, reference: Mesh, reference_alignment: Alignme
     resolve_facing: settle the facing sign with `toe_offset` (for humans; turn off for
     other classes). Confidence: the share of matched points within 10% of the shape's size
     after the fit. `config`: the `AxiomaticConfig` of the map (default settings)."""
-    from fmapjax.pipeline import AxiomaticConfig, match_axiomatic
-
     ref = apply(reference, reference_alignment)
     match = match_axiomatic(ref, mesh, config or AxiomaticConfig(), cache_dir=cache_dir)
     p2p = match.best  # mesh's vertex i ↔ ref's vertex p2p[i]
@@ -202,47 +153,39 @@ def reference_rotation(mesh: Mesh, reference: Mesh, reference_alignment: Alignme
 
 
 def learned_rotation(mesh: Mesh, alignment: Alignment, reference: Mesh,
-                     reference_alignment: Alignment, model, name: str = "reference",
+                     reference_alignment: Alignment, model: Model, name: str = "reference",
                      iterations: int = 2, flip_check: bool = False, zoomout_k: int = 60,
                      cache_dir=None) -> Alignment:
     """Refine `alignment` (from `reference_rotation`, say) with a trained feature network:
-    map the shape to the aligned reference with the learned pipeline (features on the shape
-    as currently turned, regularised fmap, ZoomOut to `zoomout_k`), fit a rotation by Kabsch
-    on every matched point, and repeat `iterations` times.
+    map the shape to the aligned reference with the learned pipeline (sampled features on
+    the shape as currently turned, the model's fmap solve, ZoomOut to `zoomout_k`), fit a
+    rotation by Kabsch on every matched point, and repeat `iterations` times.
 
     Why: the axiomatic map behind `reference_rotation` is good on the torso but not on the
     limbs, so it is fitted on the best-matched half and is biased on twisted poses (FAUST_r's
     pose 8 came out ~35° off). The learned map is good on the whole body, so the whole-body
-    fit is safe. model: (params, ExperimentConfig), e.g. `pretrained.load()`.
-    flip_check: also refine from the half turn about up and keep the result with the lower
-    unsupervised energy (E1 + E2 + E3 against the reference); right on FAUST_r, unreliable
-    on other classes (docs/RESULTS.md). Confidence: 1 − E / E_half_turned (0: no margin).
+    fit is safe. flip_check: also refine from the half turn about up and keep the result
+    with the lower unsupervised energy (E1 + E2 + E3 against the reference); right on
+    FAUST_r, unreliable on other classes (docs/LAB_NOTES.md). Confidence: 1 − E / E_half_turned
+    (0: no margin).
     """
-    import dataclasses as dc
-
-    from fmapjax.data.prepare import prepare_shape, turned
-    from fmapjax.pipeline import fmap_energy, match_projections, sampled_projection
-
-    params, cfg = model
-    k = cfg.data.k
-    data = dc.replace(cfg.data, k=max(k, zoomout_k))
-    ref = prepare_shape(name, reference, reference_alignment, data, cache_dir)
-    A_ref = sampled_projection(cfg.net, params, ref, k)
-    start = prepare_shape("shape", mesh, alignment, data, cache_dir)  # decomposed once
+    options = model.config.eval
+    ref = model.prepare(name, reference, reference_alignment, cache_dir, zoomout_k)
+    A_ref = model.projection(ref)
+    start = model.prepare("shape", mesh, alignment, cache_dir, zoomout_k)  # decomposed once
 
     def project(a: Alignment):
         shape = turned(start, a.rotation @ alignment.rotation.T)
-        return shape, sampled_projection(cfg.net, params, shape, k)
+        return shape, model.projection(shape)
 
     def energy_at(a: Alignment) -> float:
         shape, A = project(a)
-        return fmap_energy(A_ref, ref, A, shape, cfg.eval.mask, cfg.eval.alpha)
+        return fmap_energy(A_ref, ref, A, shape, options)
 
     def refine(a: Alignment) -> tuple[Alignment, float]:
         for _ in range(iterations):
             shape, A = project(a)
-            p2p = match_projections(A_ref, ref, A, shape, cfg.eval.mask, cfg.eval.alpha,
-                                    zoomout_k, cfg.eval.zoomout_step)[2]
+            p2p = match_projections(A_ref, ref, A, shape, options, zoomout_k)[2]
             R = kabsch(shape.mesh.vertices, ref.mesh.vertices[p2p])
             a = Alignment(R @ a.rotation, a.confidence, a.method)
         return a, energy_at(a)
@@ -260,31 +203,26 @@ def learned_rotation(mesh: Mesh, alignment: Alignment, reference: Mesh,
 
 
 def learned_energies(mesh: Mesh, rotations: list[np.ndarray],
-                     references: list[tuple[str, Mesh, Alignment]], model,
+                     references: list[tuple[str, Mesh, Alignment]], model: Model,
                      cache_dir=None) -> np.ndarray:
     """(len(rotations), len(references)) unsupervised energies E1 + E2 + E3
     (`pipeline.fmap_energy`) of the learned maps between `mesh` turned by each rotation and
     each aligned reference. The shape is decomposed once; each rotation costs one feature
-    pass. model: (params, ExperimentConfig)."""
-    from fmapjax.data.prepare import prepare_shape, turned
-    from fmapjax.pipeline import fmap_energy, sampled_projection
-
-    params, cfg = model
-    k = cfg.data.k
-    refs = [prepare_shape(name, ref, a, cfg.data, cache_dir) for name, ref, a in references]
-    A_refs = [sampled_projection(cfg.net, params, r, k) for r in refs]
-    start = prepare_shape("shape", mesh, IDENTITY, cfg.data, cache_dir)
+    pass."""
+    refs = [model.prepare(name, ref, a, cache_dir) for name, ref, a in references]
+    A_refs = [model.projection(r) for r in refs]
+    start = model.prepare("shape", mesh, IDENTITY, cache_dir)
     out = np.zeros((len(rotations), len(refs)))
     for i, R in enumerate(rotations):
         shape = turned(start, R)
-        A = sampled_projection(cfg.net, params, shape, k)
-        out[i] = [fmap_energy(A_ref, ref, A, shape, cfg.eval.mask, cfg.eval.alpha)
+        A = model.projection(shape)
+        out[i] = [fmap_energy(A_ref, ref, A, shape, model.config.eval)
                   for A_ref, ref in zip(A_refs, refs)]
     return out
 
 
 def learned_consensus_rotation(mesh: Mesh, references: list[tuple[str, Mesh, Alignment]],
-                               model, cache_dir=None, tolerance: float = 20.0) -> Alignment:
+                               model: Model, cache_dir=None, tolerance: float = 20.0) -> Alignment:
     """`reference_rotation` then `learned_rotation` against each aligned reference; each
     estimate and its half turn about up are scored by their mean learned energy against all
     the references (`learned_energies`). The lowest wins; the result is `consensus` over the
@@ -320,7 +258,7 @@ def map_disagreement(p2p_a: np.ndarray, p2p_b: np.ndarray, target_vertices: np.n
 
 
 def agreement_rotation(mesh: Mesh, alignment: Alignment,
-                       references: list[tuple[str, Mesh, Alignment]], model,
+                       references: list[tuple[str, Mesh, Alignment]], model: Model,
                        span: float = 90.0, step: float = 30.0, ratio: float = 1.25,
                        zoomout_k: int = 60, cache_dir=None) -> tuple[Alignment, np.ndarray]:
     """Check `alignment` (from `learned_consensus_rotation`, say) against the intrinsic maps,
@@ -343,33 +281,22 @@ def agreement_rotation(mesh: Mesh, alignment: Alignment,
 
     Returns (alignment, (n_yaws, 2) array of yaw in degrees and mean disagreement); the
     confidence is kept, or on a turn 1 − lowest / kept disagreement.
-    model: (params, ExperimentConfig).
     """
-    import dataclasses as dc
-
-    from fmapjax.data.prepare import prepare_shape, turned
-    from fmapjax.mesh import rotation_matrix
-    from fmapjax.pipeline import match_axiomatic, match_projections, sampled_projection
-
     if not (0 < step <= span):
         raise InputError(f"need 0 < step <= span, got step={step}, span={span}")
-    params, cfg = model
-    k = cfg.data.k
-    data = dc.replace(cfg.data, k=max(k, zoomout_k))
-    refs = [prepare_shape(name, ref, a, data, cache_dir) for name, ref, a in references]
-    A_refs = [sampled_projection(cfg.net, params, r, k) for r in refs]
-    start = prepare_shape("shape", mesh, alignment, data, cache_dir)
+    refs = [model.prepare(name, ref, a, cache_dir, zoomout_k) for name, ref, a in references]
+    A_refs = [model.projection(r) for r in refs]
+    start = model.prepare("shape", mesh, alignment, cache_dir, zoomout_k)
     intrinsic = [match_axiomatic(r.mesh, start.mesh, cache_dir=cache_dir).best for r in refs]
     n = int(span // step)
     yaws = step * np.arange(-n, n + 1)  # yaws[n] = 0: the alignment as given
     curve = []
     for yaw in yaws:
         shape = turned(start, rotation_matrix("y", yaw))
-        A = sampled_projection(cfg.net, params, shape, k)
+        A = model.projection(shape)
         curve.append(np.mean([
-            map_disagreement(match_projections(A_ref, r, A, shape, cfg.eval.mask, cfg.eval.alpha,
-                                               zoomout_k, cfg.eval.zoomout_step)[2],
-                             x, r.mesh.vertices)
+            map_disagreement(match_projections(A_ref, r, A, shape, model.config.eval,
+                                               zoomout_k)[2], x, r.mesh.vertices)
             for A_ref, r, x in zip(A_refs, refs, intrinsic)]))
     curve = np.array(curve)
     table = np.stack([yaws, curve], axis=1)
@@ -389,11 +316,6 @@ def confident_partners(alignments: dict[str, Alignment], shape: str, k: int) -> 
     return [n for n in ranked if n != shape][:k]
 
 
-def rotation_angle(R: np.ndarray) -> float:
-    """Angle in degrees of a rotation matrix."""
-    return float(np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1.0, 1.0))))
-
-
 def consensus(candidates: list[np.ndarray], tolerance: float = 20.0) -> tuple[np.ndarray, float]:
     """Robust average of rotation estimates: the medoid (least summed angle to the others),
     then the chordal mean of the candidates within `tolerance` degrees of it. Returns
@@ -402,8 +324,7 @@ def consensus(candidates: list[np.ndarray], tolerance: float = 20.0) -> tuple[np
     dist = np.array([[rotation_angle(a @ b.T) for b in R] for a in R])
     medoid = R[dist.sum(1).argmin()]
     agree = np.array([rotation_angle(r @ medoid.T) <= tolerance for r in R])
-    u, _, vt = np.linalg.svd(R[agree].sum(0))
-    return u @ np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))]) @ vt, float(agree.mean())
+    return nearest_rotation(R[agree].sum(0)), float(agree.mean())
 
 
 def consensus_rotation(mesh: Mesh, references: list[tuple[str, Mesh, Alignment]],
@@ -419,28 +340,21 @@ def consensus_rotation(mesh: Mesh, references: list[tuple[str, Mesh, Alignment]]
 
 
 # --------------------------------------------------------------------------------------
-# Alignment files: {shape name: entry}
+# The chain
 
 
-def save_alignments(path: str | os.PathLike, alignments: dict[str, Alignment],
-                    meta: dict | None = None) -> None:
-    """Write alignments as JSON (`meta` records how they were produced)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    doc = {"meta": meta or {}, "shapes": {k: a.to_json() for k, a in sorted(alignments.items())}}
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(doc, indent=1))
-    os.replace(tmp, path)
-
-
-def load_alignments(path: str | os.PathLike) -> dict[str, Alignment]:
-    """Read a file written by `save_alignments`; errors name the file and the shape."""
-    path = Path(path)
-    try:
-        doc = json.loads(path.read_text())
-        shapes = doc["shapes"]
-    except FileNotFoundError:
-        raise DataError(f"{path}: no such alignment file") from None
-    except (json.JSONDecodeError, KeyError, TypeError) as exc:
-        raise DataError(f"{path}: not an alignment file ({exc!r})") from None
-    return {name: Alignment.from_json(e, f"{path}: shape {name!r}") for name, e in shapes.items()}
+def align_to(mesh: Mesh, reference: Mesh, reference_alignment: Alignment = IDENTITY,
+             model: Model | None = None, name: str = "reference", flip_check: bool = False,
+             cache_dir=None) -> Alignment:
+    """The rotation putting `mesh` in the frame of `reference` (itself turned into the
+    common frame by `reference_alignment`): `reference_rotation` (axiomatic map, robust
+    fit), then, given a model, `learned_rotation` (whole-body fit on the learned map,
+    `flip_check` as there) and `agreement_rotation` against the reference. What
+    `fmapjax match` runs for TGT (against SRC) and `fmapjax align` for each mesh."""
+    a = reference_rotation(mesh, reference, reference_alignment, name, cache_dir)
+    if model is None:
+        return a
+    a = learned_rotation(mesh, a, reference, reference_alignment, model, name,
+                         flip_check=flip_check, cache_dir=cache_dir)
+    return agreement_rotation(mesh, a, [(name, reference, reference_alignment)], model,
+                              cache_dir=cache_dir)[0]

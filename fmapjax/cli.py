@@ -1,4 +1,6 @@
-"""The `fmapjax` command: `demo`, `match`.
+"""The `fmapjax` command: `demo`, `match`, `align`, `preprocess`, `train`, `eval`. Each
+command parses, reads, calls the library (`fmapjax.matching` for `match` and `align`),
+writes and prints; the work is the library's.
 
 Heavy modules (jax, libigl) load inside each command, so `fmapjax --help` stays instant.
 """
@@ -27,12 +29,10 @@ def _demo(args) -> int:
     s2 = synthetic.limb(args.vertices + 150, angle=50.0, seed=2)
     gt_21 = synthetic.ground_truth_p2p(s1, s2)
     t0 = time.perf_counter()
-    match = match_axiomatic(s1.mesh, s2.mesh, AxiomaticConfig(), cache_dir=args.cache_dir)
+    match = match_axiomatic(s1.mesh, s2.mesh, AxiomaticConfig(), cache_dir=_cache(args))
     wall = time.perf_counter() - t0
     m1 = normalise(s1.mesh)
-    dist1 = geodesics.distances(m1, np.unique(gt_21))
-    full = np.zeros((m1.n_vertices, m1.n_vertices), np.float32)
-    full[np.unique(gt_21)] = dist1
+    full = geodesics.source_rows(m1, gt_21)
     corr2 = np.arange(s2.mesh.n_vertices)
     sa = np.sqrt(area(m1))
     before = evaluate.geodesic_errors(match.p2p_21, gt_21, corr2, full, sa).mean()
@@ -59,178 +59,72 @@ def _writable_folder(folder: Path, flag: str) -> Path:
 
 
 def _write_map(prefix: Path, p2p_file) -> list[Path]:
-    """Write PREFIX.txt (1-based) and PREFIX.npy (0-based) atomically."""
-    import os
-
+    """Write PREFIX.txt (1-based) and PREFIX.npy (0-based), each atomically."""
     import numpy as np
 
+    from fmapjax.files import atomic_write
+
     txt, npy = prefix.with_name(prefix.name + ".txt"), prefix.with_name(prefix.name + ".npy")
-    for path, write in ((txt, lambda f: np.savetxt(f, p2p_file + 1, fmt="%d")),
-                        (npy, lambda f: np.save(f, p2p_file))):
-        tmp = path.with_name(path.name + ".tmp")
-        with open(tmp, "wb") as f:
-            write(f)
-        os.replace(tmp, path)
+    atomic_write(txt, lambda f: np.savetxt(f, p2p_file + 1, fmt="%d"))
+    atomic_write(npy, lambda f: np.save(f, p2p_file))
     return [txt, npy]
 
 
-def to_file_indices(p2p_21, mesh1, mesh2):
-    """Map a p2p_21 on validated meshes back to the rows of their files: one entry per
-    vertex of mesh2's file (a vertex left out of mesh2, unreferenced, welded or on another
-    piece, takes the match of the kept vertex nearest to it), each a row of mesh1's file."""
-    import numpy as np
-    from scipy.spatial import cKDTree
-
-    out = np.asarray(p2p_21, dtype=np.int64)
-    if mesh1.kept is not None:
-        out = mesh1.kept[out]
-    if mesh2.kept is not None:
-        import igl
-
-        all_v, _ = igl.read_triangle_mesh(mesh2.name)
-        nearest = cKDTree(mesh2.vertices).query(all_v)[1]
-        out = out[nearest]
-    return out
-
-
-def _read_input(path, role: str, rest: str):
-    """Read an input mesh, in one piece (`mesh.one_piece`); a line says what was done,
-    ending with `rest` when a piece was left out."""
-    from fmapjax.mesh import one_piece, read_mesh
-
-    mesh, note, left_out = one_piece(read_mesh(path))
-    if note:
-        print(f"  {role} {path}: {note}" + (f"; {rest}" if left_out else ""))
-    return mesh
-
-
-def _load_model(checkpoint):
-    """(params, config, label) from a run folder, a pretrained folder, or the default."""
-    from fmapjax import pretrained, train
-
-    if checkpoint is None:
-        return (*pretrained.load(), "the shipped pretrained model")
-    return (*train.load_params(checkpoint), str(checkpoint))
-
-
-def _rotation_arg(text):
+def _rotation_arg(text, flag: str):
     """A rotation given on the command line: a JSON 3×3 matrix, or AXIS:DEGREES."""
     import json
 
-    from fmapjax.align import Alignment
+    from fmapjax.frames import Alignment
     from fmapjax.mesh import rotation_matrix
 
-    if ":" in text and text.split(":")[0] in "xyz":
+    if ":" in text and text.split(":")[0] in ("x", "y", "z"):
         axis, deg = text.split(":")
-        return Alignment(rotation_matrix(axis, float(deg)), 1.0, "manual")
-    try:
-        return Alignment.from_json({"rotation": json.loads(text), "confidence": 1.0,
-                                    "method": "manual"}, "--rotation")
-    except (ValueError, TypeError):
-        raise FmapjaxError(f"--rotation {text!r}: give AXIS:DEGREES (e.g. x:-90) or a JSON "
-                           "3×3 matrix") from None
-
-
-def _colour_png(path, mesh1, mesh2, p2p_21):
-    """Write a picture of a colour map on SRC (by position) carried to TGT by the map."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import numpy as np
-
-    v1 = mesh1.vertices
-    colour = (v1 - v1.min(0)) / np.ptp(v1, axis=0)
-    fig = plt.figure(figsize=(8, 4), dpi=110)
-    for i, (m, c, title) in enumerate(((mesh1, colour, "source"),
-                                       (mesh2, colour[p2p_21], "target (transferred)"))):
-        ax = fig.add_subplot(1, 2, i + 1, projection="3d")
-        xyz = m.vertices[:, [0, 2, 1]]  # up (+y) drawn vertically
-        ax.scatter(xyz[:, 0], xyz[:, 1], xyz[:, 2], c=c, s=1.5)
-        ax.set_box_aspect(np.ptp(xyz, axis=0))
-        ax.set_title(title)
-        ax.set_axis_off()
-        ax.view_init(elev=10, azim=-60)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
+        try:
+            return Alignment(rotation_matrix(axis, float(deg)), 1.0, "manual")
+        except ValueError:
+            pass
+    else:
+        try:
+            return Alignment.from_json({"rotation": json.loads(text), "confidence": 1.0,
+                                        "method": "manual"}, flag)
+        except (ValueError, TypeError):
+            pass
+    raise FmapjaxError(f"{flag} {text!r}: give AXIS:DEGREES (e.g. x:-90) or a JSON "
+                       "3×3 matrix")
 
 
 def _match(args) -> int:
-    import numpy as np
-
-    from fmapjax import align
-    from fmapjax.pipeline import AxiomaticConfig, match_axiomatic
+    from fmapjax import matching
+    from fmapjax.evaluate import plot_transfer
 
     prefix = Path(args.out)
     _writable_folder(prefix.parent, f"--out {args.out}")
-    src = _read_input(args.src, "SRC", "the map lands on it only")
-    tgt = _read_input(args.tgt, "TGT", "the other pieces' vertices take the match of "
-                                       "their nearest vertex on it")
-    t0 = time.perf_counter()
-    method = args.method
-    if method == "auto":
-        from fmapjax import pretrained
-
-        method = "learned" if (args.checkpoint or pretrained.available()) else "axiomatic"
-    seconds = {}
-    if method == "axiomatic":
-        match = match_axiomatic(src, tgt, AxiomaticConfig(), refine=args.zoomout,
-                                cache_dir=args.cache_dir)
-        p2p, seconds = match.best, match.seconds
-        shown1, shown2 = src, tgt
-    else:
-        import dataclasses
-
-        from fmapjax.data.prepare import prepare_shape
-        from fmapjax.pipeline import learned_features, match_features
-
-        params, cfg, label = _load_model(args.checkpoint)
-        print(f"model: {label} (trained on {cfg.data.dataset}; inputs centred, unit area for "
-              f"the spectrum, area {cfg.data.net_area} for the network, as in training)")
-        if args.no_align:
-            a_src = a_tgt = align.IDENTITY
-        else:
-            a_src = (_rotation_arg(args.rotation_src) if args.rotation_src
-                     else align.geometric_rotation(src))
-            if args.rotation_tgt:
-                a_tgt = _rotation_arg(args.rotation_tgt)
-            else:  # axiomatic fit to SRC, the whole-body fit on the learned map, the check
-                a_tgt = align.reference_rotation(tgt, src, a_src, "SRC", cache_dir=args.cache_dir)
-                a_tgt = align.learned_rotation(tgt, a_tgt, src, a_src, (params, cfg), "SRC",
-                                               cache_dir=args.cache_dir)
-                a_tgt = align.agreement_rotation(tgt, a_tgt, [("SRC", src, a_src)], (params, cfg),
-                                                 cache_dir=args.cache_dir)[0]
-        for name, a in (("SRC", a_src), ("TGT", a_tgt)):
-            print(f"  {name} rotation ({a.method}, confidence {a.confidence:.2f}): "
-                  f"{np.round(a.rotation, 3).tolist()}")
-        seconds["align"] = time.perf_counter() - t0
-        k_zo = cfg.eval.zoomout_k if args.zoomout else None
-        data = dataclasses.replace(cfg.data, k=max(cfg.data.k, k_zo or 0))
-        t1 = time.perf_counter()
-        s1 = prepare_shape("SRC", src, a_src, data, args.cache_dir)
-        s2 = prepare_shape("TGT", tgt, a_tgt, data, args.cache_dir)
-        seconds["spectrum"] = time.perf_counter() - t1
-        t1 = time.perf_counter()
-        f1 = learned_features(cfg.net, params, s1.xyz, cfg.eval.orders)
-        f2 = learned_features(cfg.net, params, s2.xyz, cfg.eval.orders)
-        _, p2p0, p2p_zo = match_features(f1, s1, f2, s2, cfg.data.k, cfg.eval.mask,
-                                         cfg.eval.alpha, k_zo, cfg.eval.zoomout_step)
-        seconds["match"] = time.perf_counter() - t1
-        p2p = p2p0 if p2p_zo is None else p2p_zo
-        shown1, shown2 = s1.mesh, s2.mesh
-    wall = time.perf_counter() - t0
-    p2p_file = to_file_indices(p2p, src, tgt)
-    written = _write_map(prefix, p2p_file)
+    rotations = [_rotation_arg(text, flag) if text else None for text, flag in
+                 ((args.rotation_src, "--rotation-src"), (args.rotation_tgt, "--rotation-tgt"))]
+    result = matching.match(args.src, args.tgt, args.method, args.checkpoint,
+                            align_inputs=not args.no_align, rotation_src=rotations[0],
+                            rotation_tgt=rotations[1], zoomout=args.zoomout,
+                            cache_dir=_cache(args), log=print)
+    written = _write_map(prefix, result.p2p_21)
     if args.png:
         png = prefix.with_name(prefix.name + ".png")
-        _colour_png(png, shown1, shown2, p2p)
+        best = result.p2p_21_fitted if result.p2p_21_refined is None else result.p2p_21_refined
+        plot_transfer(png, result.mesh_src, result.mesh_tgt, best)
         written.append(png)
-    print(f"matched {len(p2p_file)} vertices of {args.tgt} to {args.src} ({method}) in "
-          f"{wall:.2f} s (" + ", ".join(f"{k} {v:.2f} s" for k, v in seconds.items()) + ")")
+    stages = {k: v for k, v in result.seconds.items() if k != "total"}
+    print(f"matched {len(result.p2p_21)} vertices of {args.tgt} to {args.src} ({result.method}) "
+          f"in {result.seconds['total']:.2f} s ("
+          + ", ".join(f"{k} {v:.2f} s" for k, v in stages.items()) + ")")
     for p in written:
         print(f"  wrote {p}")
     return 0
+
+
+def _cache(args) -> Path:
+    """The command line's cache folder: --cache-dir, else $FMAPJAX_CACHE or ~/.cache/fmapjax."""
+    from fmapjax.spectral import default_cache_dir
+
+    return Path(args.cache_dir) if args.cache_dir else default_cache_dir()
 
 
 def _config(args):
@@ -249,26 +143,19 @@ def _preprocess(args) -> int:
     import dataclasses
 
     from fmapjax import geodesics
-    from fmapjax.data import prepare
+    from fmapjax.data import datasets, prepare
 
     cfg = _config(args)
-    data = dataclasses.replace(cfg.data, dataset=args.dataset,
-                               k=max(cfg.data.k, cfg.eval.zoomout_k))
+    data = dataclasses.replace(cfg.inference_data(), dataset=args.dataset)
+    cache = _cache(args)
     t0 = time.perf_counter()
-    shapes = prepare.prepare(data, "all", args.data_root, args.cache_dir,
-                             _progress("eigenpairs"))
-    test = set(_names(data.dataset, "test", args.data_root))
+    shapes = prepare.prepare(data, "all", args.data_root, cache, _progress("eigenpairs"))
+    test = set(datasets.shape_names(data.dataset, "test", args.data_root))
     for s in _progress("geodesics")([s for s in shapes if s.name in test]):
-        geodesics.distance_matrix(s.mesh, cache_dir=args.cache_dir)
+        geodesics.distance_matrix(s.mesh, cache_dir=cache)
     print(f"{data.dataset}: {len(shapes)} shapes (k={data.k}) and {len(test)} geodesic "
           f"matrices ready in {time.perf_counter() - t0:.1f} s")
     return 0
-
-
-def _names(dataset, split, root):
-    from fmapjax.data import datasets
-
-    return datasets.shape_names(dataset, split, root)
 
 
 def _train(args) -> int:
@@ -277,12 +164,11 @@ def _train(args) -> int:
 
     cfg = _config(args)
     run_dir = _writable_folder(Path(args.run_dir or Path("runs") / cfg.name), "--run-dir")
-    shapes = prepare.prepare(cfg.data, None, args.data_root, args.cache_dir,
+    shapes = prepare.prepare(cfg.data, None, args.data_root, _cache(args),
                              _progress("preparing"))
     if cfg.data.alignment == "file":  # keep the rotations the model was trained with
         import shutil
 
-        run_dir.mkdir(parents=True, exist_ok=True)
         shutil.copyfile(prepare.alignment_file(cfg.data.dataset), run_dir / "alignments.json")
     print(f"training {cfg.name} on {len(shapes)} {cfg.data.dataset} shapes "
           f"({cfg.data.split}) into {run_dir}")
@@ -296,34 +182,30 @@ def _eval(args) -> int:
     import json
 
     import numpy as np
+    from tqdm import tqdm
 
-    from fmapjax import evaluate, geodesics, pipeline, pretrained, train
+    from fmapjax import evaluate, geodesics, model as M
     from fmapjax.data import datasets, prepare
     from fmapjax.errors import InputError
 
-    if args.out is None and pretrained.available(args.checkpoint):
+    if args.out is None and M.is_saved(args.checkpoint):
         raise InputError(f"{args.checkpoint}: a saved model folder; give --out for the results")
-    params, cfg = train.load_params(args.checkpoint)
+    model = M.load(args.checkpoint)
+    cfg = model.config
     dataset = args.dataset or cfg.data.dataset
     out = _writable_folder(Path(args.out or Path(args.checkpoint) / f"eval_{dataset}"), "--out")
-    data = dataclasses.replace(cfg.data, dataset=dataset,
-                               k=max(cfg.data.k, cfg.eval.zoomout_k))
-    shapes = prepare.prepare(data, args.split, args.data_root, args.cache_dir,
-                             _progress("preparing"))
+    data = dataclasses.replace(cfg.inference_data(), dataset=dataset)
+    cache = _cache(args)
+    shapes = prepare.prepare(data, args.split, args.data_root, cache, _progress("preparing"))
     vts = {s.name: datasets.load_vts(dataset, s.name, s.mesh.n_vertices, args.data_root,
                                      s.mesh.kept) for s in shapes}
-    feats = {s.name: pipeline.learned_features(cfg.net, params, s.xyz, cfg.eval.orders)
-             for s in _progress("features")(shapes)}
-    dists = {s.name: geodesics.distance_matrix(s.mesh, cache_dir=args.cache_dir)
+    feats = {s.name: model.features(s) for s in _progress("features")(shapes)}
+    dists = {s.name: geodesics.distance_matrix(s.mesh, cache_dir=cache)
              for s in _progress("geodesics")(shapes[:-1])}  # shape 1 of some pair
     rows, all_before, all_after = [], [], []
     pairs = [(a, b) for i, a in enumerate(shapes) for b in shapes[i + 1:]]
-    from tqdm import tqdm
-
     for s1, s2 in tqdm(pairs, desc="pairs", unit="pair"):
-        _, p2p, p2p_zo = pipeline.match_features(
-            feats[s1.name], s1, feats[s2.name], s2, cfg.data.k, cfg.eval.mask, cfg.eval.alpha,
-            cfg.eval.zoomout_k, cfg.eval.zoomout_step)
+        _, p2p, p2p_zo = model.match(s1, s2, feats=(feats[s1.name], feats[s2.name]))
         dist1 = dists[s1.name]
         e0 = evaluate.geodesic_errors(p2p, vts[s1.name], vts[s2.name], dist1, 1.0)
         e1 = evaluate.geodesic_errors(p2p_zo, vts[s1.name], vts[s2.name], dist1, 1.0)
@@ -350,32 +232,18 @@ def _eval(args) -> int:
 
 
 def _align(args) -> int:
-    from fmapjax import align
+    from fmapjax import frames, matching
 
     _writable_folder(Path(args.out).parent, f"--out {args.out}")
-    fitted = "the rotation is fitted on it"
-    reference = _read_input(args.reference, "reference", fitted)
-    model = _load_model(args.checkpoint)[:2] if args.learned else None
-    ref_name = Path(args.reference).name
-    results = {}
-    for path in args.meshes:
-        mesh = _read_input(path, "mesh", fitted)
-        a = align.reference_rotation(mesh, reference, align.IDENTITY, ref_name, args.cache_dir)
-        if model is not None:
-            a = align.learned_rotation(mesh, a, reference, align.IDENTITY, model, ref_name,
-                                       flip_check=args.flip_check, cache_dir=args.cache_dir)
-            a = align.agreement_rotation(mesh, a, [(ref_name, reference, align.IDENTITY)],
-                                         model, cache_dir=args.cache_dir)[0]
-        results[Path(path).stem] = a
-        print(f"{path}: {a.method}, confidence {a.confidence:.2f}, "
-              f"rotation {a.rotation.round(3).tolist()}")
+    results = matching.align_meshes(args.meshes, args.reference, args.checkpoint, args.learned,
+                                    args.flip_check, _cache(args), log=print)
     method = f"axiomatic map to {args.reference} (taken as the common frame), robust Kabsch"
-    if model is not None:
+    if args.learned:
         method += (f"; refined by Kabsch on the learned map of {args.checkpoint or 'the shipped model'}"
                    + (", half-turn checked by the learned energy" if args.flip_check else "")
                    + "; turned about up where the learned map disagrees with the axiomatic one "
                    "(align.agreement_rotation)")
-    align.save_alignments(args.out, results, meta={"method": method, "ground_truth_used": False})
+    frames.save_alignments(args.out, results, meta={"method": method, "ground_truth_used": False})
     print(f"wrote {args.out}")
     return 0
 
@@ -478,8 +346,9 @@ def _keep_compiled_programs(cache_dir) -> None:
 
 
 def main(argv=None) -> int:
+    """Run one command (argv: the arguments, default sys.argv[1:]); returns the exit status.
+    Changes no global state, so a notebook or a test can call it in-process."""
     args = build_parser().parse_args(argv)
-    _keep_compiled_programs(args.cache_dir)
     try:
         return args.run(args)
     except FmapjaxError as exc:
@@ -487,5 +356,14 @@ def main(argv=None) -> int:
         return 2
 
 
+def entry() -> None:
+    """The `fmapjax` executable: `main` in a process of its own, which also keeps XLA's
+    compiled programs between runs (`_keep_compiled_programs`)."""
+    argv = sys.argv[1:]
+    args, _ = build_parser().parse_known_args(argv)  # exits here on --help / bad usage
+    _keep_compiled_programs(args.cache_dir)
+    sys.exit(main(argv))
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()

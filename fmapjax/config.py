@@ -1,5 +1,7 @@
 """Experiment configs as data: TOML files mapped onto frozen dataclasses.
 
+The lowest floor of the package: plain dataclasses, no JAX, so reading a config is instant.
+
 Defaults are the paper's (Adam 1e-4, 8 pairs, 3000 points, k = 30, 10000 steps,
 L = E1 + E2 + 0.001 E3 on raw eigenvalues). Any field can be overridden by a dotted
 assignment: `--set train.steps=2000 --set loss.laplacian=1.0`.
@@ -13,8 +15,32 @@ import typing
 from pathlib import Path
 
 from fmapjax.errors import InputError
-from fmapjax.losses import LossWeights
-from fmapjax.nets.pointnet2 import PointNet2Config
+
+
+@dataclasses.dataclass(frozen=True)
+class LossWeights:
+    """Weights of the paper's unsupervised loss L = w1 E1 + w2 E2 + w3 E3 (defaults: the
+    paper's 1, 1, 0.001; `losses.fmap_loss`). Set a weight to 0 to switch its term off
+    (the ablations)."""
+
+    bijectivity: float = 1.0
+    orthogonality: float = 1.0
+    laplacian: float = 1e-3
+
+
+@dataclasses.dataclass(frozen=True)
+class PointNet2Config:
+    """The feature extractor's hyper-parameters (`nets.pointnet2.PointNet2`; defaults: the
+    authors' network). norm: 'affine' | 'batch' | 'none'."""
+
+    npoint: tuple = (1024, 256, 64, 16)
+    radius: tuple = (0.1, 0.2, 0.4, 0.8)
+    nsample: tuple = (32, 32, 32, 32)
+    sa_mlp: tuple = ((32, 32, 64), (64, 64, 128), (128, 128, 256), (256, 256, 512))
+    fp_mlp: tuple = ((256, 256), (256, 256), (256, 128), (128, 128, 128))
+    out_dim: int = 128
+    norm: str = "affine"
+    random_start: bool = False
 
 
 @dataclasses.dataclass(frozen=True)
@@ -79,6 +105,15 @@ class ExperimentConfig:
     loss: LossWeights = LossWeights()
     net: PointNet2Config = PointNet2Config()
     eval: EvalConfig = EvalConfig()
+
+    @property
+    def k_spectrum(self) -> int:
+        """Eigenpairs a shape needs at inference: the fitted map's k and ZoomOut's."""
+        return max(self.data.k, self.eval.zoomout_k)
+
+    def inference_data(self) -> DataConfig:
+        """`data` with k = `k_spectrum`: how shapes are prepared for matching."""
+        return dataclasses.replace(self.data, k=self.k_spectrum)
 
 
 def _coerce(cls, value, where: str):

@@ -51,7 +51,8 @@ def multiplication_operators(descr: jax.Array, evecs: jax.Array, mass: jax.Array
 
 
 def face_gradient_basis(vertices, faces):
-    """(m, 3, 3) gradient of each face's three hat functions, and (m, 3) unit normals.
+    """(grad (m, 3, 3), normals (m, 3), areas (m,)): the gradient of each face's three hat
+    functions, the faces' unit normals and their areas.
 
     grad[t, a] is ∇φ of the a-th vertex of face t: n × (opposite edge) / (2 area).
     """

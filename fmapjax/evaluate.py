@@ -42,13 +42,12 @@ def cumulative_curve(errors, thresholds=None) -> tuple[np.ndarray, np.ndarray]:
 
 
 def plot_curves(curves: dict, path, title: str = "") -> None:
-    """Write a PNG of cumulative curves {label: (thresholds, fraction)}."""
-    import matplotlib
+    """Write a PNG of cumulative curves {label: (thresholds, fraction)}. Drawn on a bare
+    matplotlib `Figure`, so a notebook's pyplot backend is left as it is."""
+    from matplotlib.figure import Figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(5, 4), dpi=120)
+    fig = Figure(figsize=(5, 4), dpi=120)
+    ax = fig.add_subplot()
     for label, (t, f) in curves.items():
         ax.plot(t / 100.0, f * 100.0, label=label)
     ax.set_xlabel("geodesic error (fraction of √area)")
@@ -59,4 +58,25 @@ def plot_curves(curves: dict, path, title: str = "") -> None:
     ax.set_title(title)
     fig.tight_layout()
     fig.savefig(path)
-    plt.close(fig)
+
+
+def plot_transfer(path, mesh1, mesh2, p2p_21) -> None:
+    """Write a PNG of a colour map on mesh1 (by position) carried to mesh2 by p2p_21 (n2,),
+    0-based; both drawn with up (+y) vertical. A bare `Figure`, as `plot_curves`."""
+    from matplotlib.figure import Figure
+    from mpl_toolkits import mplot3d  # noqa: F401  (registers the 3d projection)
+
+    v1 = mesh1.vertices
+    colour = (v1 - v1.min(0)) / np.ptp(v1, axis=0)
+    fig = Figure(figsize=(8, 4), dpi=110)
+    for i, (m, c, title) in enumerate(((mesh1, colour, "source"),
+                                       (mesh2, colour[p2p_21], "target (transferred)"))):
+        ax = fig.add_subplot(1, 2, i + 1, projection="3d")
+        xyz = m.vertices[:, [0, 2, 1]]  # up (+y) drawn vertically
+        ax.scatter(xyz[:, 0], xyz[:, 1], xyz[:, 2], c=c, s=1.5)
+        ax.set_box_aspect(np.ptp(xyz, axis=0))
+        ax.set_title(title)
+        ax.set_axis_off()
+        ax.view_init(elev=10, azim=-60)
+    fig.tight_layout()
+    fig.savefig(path)

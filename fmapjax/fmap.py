@@ -118,12 +118,20 @@ def solve_penalised(A: jax.Array, B: jax.Array, evals1: jax.Array, evals2: jax.A
     """
     if mask == "none":
         return solve(A, B)
-    masks = {"resolvent": resolvent_mask, "laplacian": laplacian_mask}
-    if mask not in masks:
-        raise InputError(f"mask={mask!r}: use 'resolvent', 'laplacian' or 'none'")
     k1, k2 = A.shape[0], B.shape[0]
-    penalty = masks[mask](evals1[:k1], evals2[:k2])
+    penalty = penalty_mask(mask, evals1[:k1], evals2[:k2])
     return solve_regularised(A, B, penalty, alpha * (A ** 2).sum() / k1)
+
+
+MASKS = {"resolvent": resolvent_mask, "laplacian": laplacian_mask}
+
+
+def penalty_mask(name: str, evals1: jax.Array, evals2: jax.Array) -> jax.Array:
+    """(k2, k1) penalty mask by name: 'resolvent' or 'laplacian'; any other name is an
+    InputError (so a typo is never read as another mask)."""
+    if name not in MASKS:
+        raise InputError(f"mask={name!r}: use 'resolvent', 'laplacian' or 'none'")
+    return MASKS[name](evals1, evals2)
 
 
 def solve_quadratic(A, B, mask=None, alpha=0.0, ops1=None, ops2=None, beta=0.0):

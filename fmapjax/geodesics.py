@@ -15,8 +15,9 @@ import scipy.sparse as sp
 from scipy.sparse import csgraph
 
 from fmapjax.errors import InputError
+from fmapjax.files import atomic_path
 from fmapjax.mesh import Mesh, edges
-from fmapjax.spectral import default_cache_dir, mesh_key
+from fmapjax.spectral import mesh_key
 
 METHODS = ("dijkstra", "exact")
 
@@ -50,14 +51,16 @@ def distances(mesh: Mesh, sources, method: str = "dijkstra") -> np.ndarray:
 
 def distance_matrix(mesh: Mesh, method: str = "dijkstra",
                     cache_dir: str | os.PathLike | None = None, chunk: int = 256) -> np.ndarray:
-    """(n, n) float32 all-pairs geodesic matrix, cached per shape as `.npy`.
+    """(n, n) float32 all-pairs geodesic matrix, cached per shape as `.npy` in
+    `cache_dir`/geodesics (None: computed in memory and not stored).
 
-    Returned memory-mapped read-only, so row access stays bounded in memory; it is computed
-    `chunk` sources at a time into the cache file.
+    A cached matrix is returned memory-mapped read-only, so row access stays bounded in
+    memory; it is computed `chunk` sources at a time into the cache file.
     """
-    cache_dir = default_cache_dir() if cache_dir is None else Path(cache_dir)
-    path = cache_dir / "geodesics" / f"{mesh_key(mesh, method)}.npy"
     n = mesh.n_vertices
+    if cache_dir is None:
+        return distances(mesh, np.arange(n), method).astype(np.float32)
+    path = Path(cache_dir) / "geodesics" / f"{mesh_key(mesh, method)}.npy"
     if path.exists():
         try:
             d = np.load(path, mmap_mode="r")
@@ -65,14 +68,22 @@ def distance_matrix(mesh: Mesh, method: str = "dijkstra",
                 return d
         except Exception:  # truncated or corrupt: recompute below
             pass
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".partial.npy")
-    out = np.lib.format.open_memmap(tmp, mode="w+", dtype=np.float32, shape=(n, n))
-    for start in range(0, n, chunk):
-        rows = np.arange(start, min(start + chunk, n))
-        out[rows] = distances(mesh, rows, method)
-    out.flush()
-    del out
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        out = np.lib.format.open_memmap(tmp, mode="w+", dtype=np.float32, shape=(n, n))
+        for start in range(0, n, chunk):
+            rows = np.arange(start, min(start + chunk, n))
+            out[rows] = distances(mesh, rows, method)
+        out.flush()
+        del out
     return np.load(path, mmap_mode="r")
 
+
+def source_rows(mesh: Mesh, sources) -> np.ndarray:
+    """(n, n) float32 array whose rows `sources` hold the geodesic distances from those
+    vertices and every other row is NaN: what `evaluate.geodesic_errors` reads when only
+    the ground truth's vertices are sources (generated pairs), at a fraction of the cost
+    of the full matrix. A read of another row shows as NaN, not as a silent zero."""
+    sources = np.unique(np.asarray(sources, dtype=np.int64))
+    out = np.full((mesh.n_vertices, mesh.n_vertices), np.nan, np.float32)
+    out[sources] = distances(mesh, sources)
+    return out

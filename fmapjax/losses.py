@@ -2,7 +2,7 @@
 
 Each function takes one pair's maps and returns a scalar; `jax.vmap` over a batch of pairs
 and a mean give the batch loss. Norms are squared Frobenius norms (sums, not means), as in
-the paper.
+the paper; the one exception is `unsup_fmnet`, a mean over point pairs as in Halimi et al.
 
 Eigenvalue scaling (E3): the paper uses raw eigenvalues of its shapes. Raw eigenvalues
 scale as 1/area, so the weight 0.001 only means something at a fixed scale; `fmap_loss`
@@ -12,13 +12,12 @@ unit-area shapes, or divided by their maximum).
 
 from __future__ import annotations
 
-import dataclasses
-
 import jax
 import jax.numpy as jnp
 
+from fmapjax.config import LossWeights
 from fmapjax.fmap import (bijectivity_energy, commutativity_energy, from_p2p,
-                          orthogonality_energy)
+                          orthogonality_energy, solve_penalised)
 
 
 def bijectivity(C12: jax.Array, C21: jax.Array) -> jax.Array:
@@ -36,16 +35,6 @@ def laplacian_commutativity(C12, C21, evals1, evals2) -> jax.Array:
     return commutativity_energy(C12, evals1, evals2) + commutativity_energy(C21, evals2, evals1)
 
 
-@dataclasses.dataclass(frozen=True)
-class LossWeights:
-    """Weights of the paper's unsupervised loss L = w1 E1 + w2 E2 + w3 E3 (defaults: the
-    paper's 1, 1, 0.001). Set a weight to 0 to switch its term off (the ablations)."""
-
-    bijectivity: float = 1.0
-    orthogonality: float = 1.0
-    laplacian: float = 1e-3
-
-
 def fmap_loss(C12, C21, evals1, evals2, weights: LossWeights = LossWeights()):
     """(L, terms) for one pair: L the weighted sum, terms a dict of E1, E2, E3."""
     terms = {
@@ -55,6 +44,17 @@ def fmap_loss(C12, C21, evals1, evals2, weights: LossWeights = LossWeights()):
     }
     total = sum(getattr(weights, name) * value for name, value in terms.items())
     return total, terms
+
+
+def pair_loss(A, B, evals1, evals2, weights: LossWeights = LossWeights(),
+              solver: str = "none", alpha: float = 1.0):
+    """(L, terms) of `fmap_loss` for the maps C12, C21 solved from one pair's projected
+    features A (k1, d), B (k2, d) by `fmap.solve_penalised(solver, alpha)` ('none': the
+    paper's lstsq), each direction solved alike: the training loss and the energy used
+    to compare candidate frames are this one function."""
+    C12 = solve_penalised(A, B, evals1, evals2, solver, alpha)
+    C21 = solve_penalised(B, A, evals2, evals1, solver, alpha)
+    return fmap_loss(C12, C21, evals1, evals2, weights)
 
 
 def supervised(C12: jax.Array, C12_gt: jax.Array) -> jax.Array:

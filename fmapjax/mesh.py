@@ -30,12 +30,16 @@ class Mesh:
         were dropped, coincident ones welded into their first row, or other pieces left out:
         `validate`, `one_piece`), or None when the rows are the file's own. Outputs that
         promise "one line per vertex of the file" use it to map back.
+      file_vertices: (N, 3) positions of every row of the source file, as read, when
+        `kept` is not None (else None): where the left-out rows lie, so they can take the
+        match of their nearest kept vertex without reading the file again.
     """
 
     vertices: np.ndarray
     faces: np.ndarray
     name: str = ""
     kept: np.ndarray | None = None
+    file_vertices: np.ndarray | None = None
 
     @property
     def n_vertices(self) -> int:
@@ -95,8 +99,18 @@ def weld(mesh: Mesh) -> tuple[Mesh, int]:
     rank[order] = np.arange(len(order))
     rows = first[order]
     faces = rank[inverse.ravel()][mesh.faces]
-    kept = rows if mesh.kept is None else mesh.kept[rows]
-    return mesh.replace(vertices=mesh.vertices[rows], faces=faces, kept=kept), merged
+    return _keep_rows(mesh, rows, faces), merged
+
+
+def _keep_rows(mesh: Mesh, rows: np.ndarray, faces: np.ndarray) -> Mesh:
+    """`mesh` reduced to its vertices `rows` with new `faces`; `kept` and `file_vertices`
+    still lead back to the file's rows."""
+    if mesh.kept is None:
+        kept, file_vertices = rows, mesh.vertices
+    else:
+        kept, file_vertices = mesh.kept[rows], mesh.file_vertices
+    return mesh.replace(vertices=mesh.vertices[rows], faces=faces, kept=kept,
+                        file_vertices=file_vertices)
 
 
 def components(mesh: Mesh) -> np.ndarray:
@@ -130,8 +144,7 @@ def largest_component(mesh: Mesh) -> tuple[Mesh, int]:
     remap = np.full(mesh.n_vertices, -1, dtype=np.int64)
     remap[rows] = np.arange(rows.size)
     faces = remap[mesh.faces[keep[mesh.faces[:, 0]]]]
-    kept = rows if mesh.kept is None else mesh.kept[rows]
-    return mesh.replace(vertices=mesh.vertices[rows], faces=faces, kept=kept), count
+    return _keep_rows(mesh, rows, faces), count
 
 
 def one_piece(mesh: Mesh) -> tuple[Mesh, str, int]:
@@ -203,17 +216,17 @@ def validate(vertices, faces, name: str = "<array>") -> Mesh:
         )
     used = np.zeros(n, dtype=bool)
     used[faces.ravel()] = True
-    kept = None
-    if not used.all():
-        kept = np.flatnonzero(used)
-        remap = np.full(n, -1, dtype=np.int64)
-        remap[kept] = np.arange(kept.size)
-        vertices, faces = vertices[kept], remap[faces]
     nm = nonmanifold_edge_count(faces)
     if nm:
         warnings.warn(f"{name}: {nm} non-manifold edges (kept; results may degrade there)",
                       stacklevel=2)
-    return Mesh(vertices=vertices, faces=faces, name=name, kept=kept)
+    mesh = Mesh(vertices=vertices, faces=faces, name=name)
+    if used.all():
+        return mesh
+    rows = np.flatnonzero(used)
+    remap = np.full(n, -1, dtype=np.int64)
+    remap[rows] = np.arange(rows.size)
+    return _keep_rows(mesh, rows, remap[faces])
 
 
 def read_mesh(path: str | os.PathLike) -> Mesh:

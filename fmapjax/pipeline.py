@@ -1,6 +1,11 @@
-"""Library calls behind the CLI: whole matching pipelines from two meshes to a point map.
+"""Matching pipelines on prepared shapes: from two meshes or two shapes' features to
+functional and point maps. `fmapjax.matching.match` composes them with alignment and file
+rows for users.
 
-`match_axiomatic`: WKS descriptors → regularised functional map → p2p → ZoomOut.
+- `match_axiomatic`: WKS descriptors → regularised functional map → p2p → ZoomOut.
+- `match_features` / `match_projections`: the learned pipeline from per-vertex features
+  (or their spectral projections) → penalised fmap → p2p → ZoomOut, with the inference
+  settings of an `EvalConfig`.
 """
 
 from __future__ import annotations
@@ -12,8 +17,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from fmapjax import descriptors, fmap, zoomout
-from fmapjax.errors import InputError
+from fmapjax.config import EvalConfig
+from fmapjax.data.prepare import Shape, sample_points, subsample
 from fmapjax.mesh import Mesh, normalise
+from fmapjax.nets.pointnet2 import features
 from fmapjax.spectral import Spectrum, cached_eigenpairs
 
 
@@ -79,8 +86,7 @@ def fit_axiomatic(mesh1: Mesh, s1: Spectrum, mesh2: Mesh, s2: Spectrum,
         parts.append((coefs, mult, orient))
     (A, X_d, X_o), (B, Y_d, Y_o) = parts
     ev1, ev2 = jnp.asarray(s1.evals[:k]), jnp.asarray(s2.evals[:k])
-    mask = (fmap.resolvent_mask(ev1, ev2) if config.mask == "resolvent"
-            else fmap.laplacian_mask(ev1, ev2))
+    mask = fmap.penalty_mask(config.mask, ev1, ev2)
     w = jnp.array([config.w_descr, config.w_lap, config.w_dcomm, config.w_orient])
     w = w / w.sum() / term_scales(A, B, mask, (X_d, Y_d), (X_o, Y_o))
     root_d = jnp.sqrt(w[2]) * jnp.ones(len(X_d))
@@ -122,7 +128,8 @@ def term_scales(A, B, mask, descr_ops, orient_ops) -> jnp.ndarray:
 
 def match_axiomatic(mesh1: Mesh, mesh2: Mesh, config: AxiomaticConfig = AxiomaticConfig(),
                     refine: bool = True, cache_dir=None) -> Match:
-    """Match two meshes with no learning: p2p_21 maps mesh2's vertices to mesh1's."""
+    """Match two meshes with no learning: p2p_21 maps mesh2's vertices to mesh1's (both
+    taken at unit area; spectra cached in `cache_dir` if given)."""
     t = {}
     t0 = time.perf_counter()
     mesh1, mesh2 = normalise(mesh1), normalise(mesh2)
@@ -151,88 +158,62 @@ def match_axiomatic(mesh1: Mesh, mesh2: Mesh, config: AxiomaticConfig = Axiomati
 # Learned pipeline
 
 
-def learned_features(net_config, params, xyz: np.ndarray, orders: int = 4,
-                     seed: int = 0) -> jnp.ndarray:
-    """(n, d) features of a prepared shape's network input xyz (n, 3), row i for vertex i:
-    the mean over `orders` seeded random vertex orders.
-
-    Why random orders: the ball query keeps the first `nsample` points of each ball in index
-    order. Training sees randomly sampled, hence randomly ordered, points, while a mesh's
-    own vertex order is spatially coherent, so fed as stored the network sees lopsided
-    neighbourhoods. On FAUST_r (docs/RESULTS.md) the CPU model scored 23.8 fed as stored,
-    18.4 with one random order and 16.9 with the mean of four (lstsq maps).
-    """
-    from fmapjax.train import features
-
-    if orders < 1:
-        raise InputError(f"orders must be >= 1, got {orders}")
-    xyz = np.asarray(xyz, np.float32)
-    total = 0.0
-    for r in range(orders):
-        perm = np.random.default_rng([seed, r]).permutation(len(xyz))
-        inverse = np.argsort(perm)  # vertex i sits at position inverse[i] of the permuted input
-        total = total + features(net_config, params, jnp.asarray(xyz[perm]))[inverse]
-    return total / orders
-
-
-def sampled_projection(net_config, params, shape, k: int, n_points: int = 2048,
+def sampled_projection(net_config, params, shape: Shape, k: int, n_points: int = 2048,
                        samples: int = 4, seed: int = 0) -> jnp.ndarray:
     """(k, d) spectral projection evecs_trans[:k] F of a prepared shape's features,
     estimated as training does: the mean over `samples` seeded random subsets of `n_points`
-    vertices of evecs_trans[:k, idx] F(xyz[idx]) · n / n_points.
+    vertices of the subsampled basis (`prepare.subsample`) times the subset's features.
 
     One compile per `n_points`, whatever the mesh size, so it is the cheap projection for
     searches that evaluate many rotations of one shape (`align.learned_rotation`).
     """
-    from fmapjax.train import features
-
-    n = shape.xyz.shape[0]
     total = 0.0
     for r in range(samples):
-        idx = np.random.default_rng([seed, r]).choice(n, n_points, replace=n < n_points)
-        f = features(net_config, params, jnp.asarray(shape.xyz[idx]))
-        total = total + jnp.asarray(shape.evecs_trans[:k, idx] * (n / n_points)) @ f
+        idx = sample_points(np.random.default_rng([seed, r]), shape, n_points)
+        xyz, evecs_trans = subsample(shape, idx)
+        total = total + jnp.asarray(evecs_trans[:k]) @ features(net_config, params,
+                                                                jnp.asarray(xyz))
     return total / samples
 
 
-def match_features(feats1, spec1, feats2, spec2, k: int, mask: str = "resolvent",
-                   alpha: float = 1.0, zoomout_k: int | None = None, zoomout_step: int = 5):
-    """(C12, p2p_21, p2p_21 after ZoomOut or None) from per-vertex features (n, d) of two
-    shapes and their spectra `spec1`, `spec2` (a `Spectrum` or a prepared `Shape`: evals
-    (≥k,), evecs (n, ≥k, or ≥zoomout_k for ZoomOut), evecs_trans (same, n)).
+def match_features(feats1, spec1, feats2, spec2, k: int, options: EvalConfig = EvalConfig(),
+                   refine: bool = True):
+    """(C12 (k, k), p2p_21, p2p_21 after ZoomOut or None) from per-vertex features (n, d) of
+    two shapes and their spectra `spec1`, `spec2` (a `Spectrum` or a prepared `Shape`: evals
+    (≥k,), evecs (n, ≥k, or ≥options.zoomout_k to refine), evecs_trans (same, n)).
 
-    C12 by `fmap.solve_penalised(mask, alpha)` ('none': plain lstsq). The penalty matters:
-    on FAUST_r (docs/RESULTS.md) the CPU model scored 16.9 with lstsq and 6.1 with the
-    resolvent mask at alpha = 1.
+    C12 by `fmap.solve_penalised(options.mask, options.alpha)` ('none': plain lstsq); ZoomOut
+    to `options.zoomout_k` in steps of `options.zoomout_step` unless `refine` is False. The
+    penalty matters: on FAUST_r (docs/LAB_NOTES.md) the CPU model scored 16.9 with lstsq and
+    6.1 with the resolvent mask at alpha = 1.
     """
     A = fmap.project(jnp.asarray(spec1.evecs_trans), feats1, k)
     B = fmap.project(jnp.asarray(spec2.evecs_trans), feats2, k)
-    return match_projections(A, spec1, B, spec2, mask, alpha, zoomout_k, zoomout_step)
+    return match_projections(A, spec1, B, spec2, options, options.zoomout_k if refine else None)
 
 
-def fmap_energy(A, spec1, B, spec2, mask: str = "resolvent", alpha: float = 1.0) -> float:
-    """The unsupervised energy E1 + E2 + E3 (`losses.fmap_loss`) of the pair's maps C12 and
-    C21, each solved from the projections A (k, d), B (k, d) as `match_projections` does."""
-    from fmapjax.losses import fmap_loss
+def fmap_energy(A, spec1, B, spec2, options: EvalConfig = EvalConfig()) -> float:
+    """The unsupervised energy E1 + E2 + E3 (`losses.pair_loss`) of the pair's maps C12
+    and C21, each solved from the projections A (k, d), B (k, d) as `match_projections`
+    solves them."""
+    from fmapjax.losses import pair_loss
 
     k = A.shape[0]
-    evals1, evals2 = jnp.asarray(spec1.evals[:k]), jnp.asarray(spec2.evals[:k])
-    C12 = fmap.solve_penalised(A, B, evals1, evals2, mask, alpha)
-    C21 = fmap.solve_penalised(B, A, evals2, evals1, mask, alpha)
-    return float(fmap_loss(C12, C21, evals1, evals2)[0])
+    return float(pair_loss(A, B, jnp.asarray(spec1.evals[:k]), jnp.asarray(spec2.evals[:k]),
+                           solver=options.mask, alpha=options.alpha)[0])
 
 
-def match_projections(A, spec1, B, spec2, mask: str = "resolvent", alpha: float = 1.0,
-                      zoomout_k: int | None = None, zoomout_step: int = 5):
+def match_projections(A, spec1, B, spec2, options: EvalConfig = EvalConfig(),
+                      zoomout_k: int | None = None):
     """`match_features` from the projections A (k1, d), B (k2, d) of the two shapes'
-    features: (C12 (k2, k1), p2p_21, p2p_21 after ZoomOut or None)."""
+    features: (C12 (k2, k1), p2p_21, p2p_21 after ZoomOut to `zoomout_k` or None)."""
     k1, k2 = A.shape[0], B.shape[0]
     C12 = fmap.solve_penalised(A, B, jnp.asarray(spec1.evals[:k1]),
-                               jnp.asarray(spec2.evals[:k2]), mask, alpha)
+                               jnp.asarray(spec2.evals[:k2]), options.mask, options.alpha)
     e1, e2 = jnp.asarray(spec1.evecs), jnp.asarray(spec2.evecs)
     p2p = np.asarray(fmap.to_p2p(C12, e1, e2))
     p2p_zo = None
     if zoomout_k:
         p2p_zo = np.asarray(zoomout.zoomout(C12, e1, e2, jnp.asarray(spec2.evecs_trans),
-                                            zoomout_k, zoomout_step)[1])
+                                            zoomout_k, options.zoomout_step)[1])
     return np.asarray(C12), p2p, p2p_zo

@@ -11,7 +11,6 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -19,6 +18,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from fmapjax.errors import InputError
+from fmapjax.files import atomic_write
 from fmapjax.mesh import Mesh
 
 CACHE_VERSION = 1
@@ -118,6 +118,8 @@ def eigenpairs(mesh: Mesh, k: int) -> Spectrum:
 
 
 def default_cache_dir() -> Path:
+    """$FMAPJAX_CACHE, else ~/.cache/fmapjax: where the command line caches. Library calls
+    cache only where they are given a `cache_dir`."""
     return Path(os.environ.get("FMAPJAX_CACHE", Path.home() / ".cache" / "fmapjax"))
 
 
@@ -128,19 +130,6 @@ def mesh_key(mesh: Mesh, *extra) -> str:
     h.update(np.ascontiguousarray(mesh.faces, dtype=np.int64).tobytes())
     h.update(repr((CACHE_VERSION,) + extra).encode())
     return h.hexdigest()[:32]
-
-
-def atomic_save(path: Path, save) -> None:
-    """Call `save(file)` on a temporary file beside `path`, then rename it over `path`."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=path.suffix + ".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            save(f)
-        os.replace(tmp, path)
-    except BaseException:
-        os.unlink(tmp)
-        raise
 
 
 def _load_cached(path: Path, n: int) -> Spectrum | None:
@@ -156,19 +145,22 @@ def _load_cached(path: Path, n: int) -> Spectrum | None:
 
 def cached_eigenpairs(mesh: Mesh, k: int, cache_dir: str | os.PathLike | None = None,
                       ) -> Spectrum:
-    """`eigenpairs(mesh, k)` through a per-shape `.npz` cache, returned as float32.
+    """`eigenpairs(mesh, k)` as float32, through a per-shape `.npz` cache in
+    `cache_dir`/spectra (None: computed and not stored).
 
     The key hashes vertices, faces and settings; a cache holding fewer than `k` pairs, or a
     corrupt or truncated file, is recomputed and replaced.
     """
-    cache_dir = default_cache_dir() if cache_dir is None else Path(cache_dir)
-    path = cache_dir / "spectra" / f"{mesh_key(mesh, 'voronoi')}.npz"
-    hit = _load_cached(path, mesh.n_vertices) if path.exists() else None
-    if hit is not None and hit.k >= k:
-        return hit.truncate(k)
+    path = None
+    if cache_dir is not None:
+        path = Path(cache_dir) / "spectra" / f"{mesh_key(mesh, 'voronoi')}.npz"
+        hit = _load_cached(path, mesh.n_vertices) if path.exists() else None
+        if hit is not None and hit.k >= k:
+            return hit.truncate(k)
     spec = eigenpairs(mesh, k)
     spec = Spectrum(spec.evals.astype(np.float32), spec.evecs.astype(np.float32),
                     spec.mass.astype(np.float32))
-    atomic_save(path, lambda f: np.savez(f, evals=spec.evals, evecs=spec.evecs,
-                                         mass=spec.mass))
+    if path is not None:
+        atomic_write(path, lambda f: np.savez(f, evals=spec.evals, evecs=spec.evecs,
+                                              mass=spec.mass))
     return spec

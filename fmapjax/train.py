@@ -10,15 +10,15 @@ A batch is a dict of arrays, B pairs of N sampled points each:
 from __future__ import annotations
 
 import dataclasses
-import functools
 from typing import Any, Callable
 
 import jax
 import jax.numpy as jnp
 import optax
 
-from fmapjax import fmap, losses
-from fmapjax.nets.pointnet2 import PointNet2, PointNet2Config
+from fmapjax import losses
+from fmapjax.config import OptimConfig, PointNet2Config
+from fmapjax.nets.pointnet2 import PointNet2
 
 
 @jax.tree_util.register_dataclass
@@ -31,6 +31,11 @@ class TrainState:
     step: jax.Array
 
 
+def optimizer(config: OptimConfig) -> optax.GradientTransformation:
+    """The optimiser a config trains with: Adam at `config.lr` (the paper's)."""
+    return optax.adam(config.lr)
+
+
 def init_state(net: PointNet2Config, tx, key: jax.Array, n_points: int) -> TrainState:
     """Initialise the network's params and the optimiser `tx` (e.g. `optax.adam(1e-4)`)."""
     params = jax.jit(PointNet2(net).init)(key, jnp.zeros((1, n_points, 3), jnp.float32))
@@ -38,15 +43,12 @@ def init_state(net: PointNet2Config, tx, key: jax.Array, n_points: int) -> Train
 
 
 def pair_losses(feats1, feats2, batch, weights, solver: str = "none", alpha: float = 1.0):
-    """Per-pair (L, terms) from features (B, N, d) and the batch's bases, vmapped; the
-    fmaps by `fmap.solve_penalised(solver, alpha)` ('none': lstsq) in both directions."""
+    """Per-pair (L (B,), terms) from features (B, N, d) and the batch's bases:
+    `losses.pair_loss` (both directions by `fmap.solve_penalised(solver, alpha)`), vmapped."""
     A = jnp.einsum("bkn,bnd->bkd", batch["evecs_trans1"], feats1)
     B = jnp.einsum("bkn,bnd->bkd", batch["evecs_trans2"], feats2)
-    solve = jax.vmap(lambda a, b, e1, e2: fmap.solve_penalised(a, b, e1, e2, solver, alpha))
-    C12 = solve(A, B, batch["evals1"], batch["evals2"])
-    C21 = solve(B, A, batch["evals2"], batch["evals1"])
-    return jax.vmap(lambda c12, c21, e1, e2: losses.fmap_loss(c12, c21, e1, e2, weights))(
-        C12, C21, batch["evals1"], batch["evals2"])
+    return jax.vmap(lambda a, b, e1, e2: losses.pair_loss(a, b, e1, e2, weights, solver, alpha))(
+        A, B, batch["evals1"], batch["evals2"])
 
 
 def make_train_step(net: PointNet2Config, weights: losses.LossWeights, tx,
@@ -72,25 +74,21 @@ def make_train_step(net: PointNet2Config, weights: losses.LossWeights, tx,
     return step
 
 
-@functools.partial(jax.jit, static_argnums=0)
-def features(config: PointNet2Config, params, xyz: jax.Array) -> jax.Array:
-    """Per-point features (n, d) of one shape's points xyz (n, 3), in the given order
-    (the ball query depends on it: see `pipeline.learned_features`)."""
-    return PointNet2(config).apply(params, xyz[None])[0]
-
-
 # --------------------------------------------------------------------------------------
 # The loop (the edge: files, checkpoints, progress)
 
 
-def fit(config, shapes, run_dir, progress: bool = True, stop_after: int | None = None):
+def fit(config, shapes, run_dir, progress: bool = True, stop_after: int | None = None,
+        tx: optax.GradientTransformation | None = None):
     """Train `config` (an `ExperimentConfig`) on prepared `shapes`, in `run_dir`.
 
     Writes run_dir/config.json, run_dir/log.jsonl (one line per `log_every` steps: step,
     loss, each term, seconds) and orbax checkpoints every `checkpoint_every` steps and at the
     end (`keep_checkpoints` kept). If run_dir holds a checkpoint, training resumes from the latest: batches
     depend only on (seed, step), so the result equals an uninterrupted run's. `stop_after`
-    ends this call after that many steps (as an interruption would). Returns the state.
+    ends this call after that many steps (as an interruption would). `tx`: the optimiser
+    (default `optimizer(config.train)`; a resumed run must be given the same). Returns the
+    state.
     """
     import json
     import time
@@ -106,7 +104,7 @@ def fit(config, shapes, run_dir, progress: bool = True, stop_after: int | None =
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / "config.json").write_text(json.dumps(to_dict(config), indent=1))
     opt, data = config.train, config.data
-    tx = optax.adam(opt.lr)
+    tx = optimizer(opt) if tx is None else tx
     state = init_state(config.net, tx, jax.random.PRNGKey(opt.seed), data.n_points)
     manager = ocp.CheckpointManager(run_dir / "checkpoints",
                                     options=ocp.CheckpointManagerOptions(
@@ -155,23 +153,18 @@ def fit(config, shapes, run_dir, progress: bool = True, stop_after: int | None =
     return state
 
 
-def load_params(run_dir, step: int | None = None):
-    """(params, config) of a run's checkpoint (latest unless `step`), or of a saved model
-    folder (`fmapjax.pretrained`, which holds one step)."""
+def load_params(run_dir, step: int | None = None, tx: optax.GradientTransformation | None = None):
+    """(params, config) of a training run's checkpoint (latest unless `step`); `tx` as in
+    `fit`. Saved model folders and the shipped model load with `fmapjax.model.load`."""
     import json
     from pathlib import Path
 
     import orbax.checkpoint as ocp
 
-    from fmapjax import pretrained
     from fmapjax.config import from_dict
     from fmapjax.errors import InputError
 
     run_dir = Path(run_dir).resolve()
-    if pretrained.available(run_dir):
-        if step is not None:
-            raise InputError(f"{run_dir}: a saved model holds one step; --step does not apply")
-        return pretrained.load(run_dir)
     cfg_path = run_dir / "config.json"
     if not cfg_path.is_file():
         raise InputError(f"{run_dir}: not a training run (no config.json)")
@@ -180,7 +173,7 @@ def load_params(run_dir, step: int | None = None):
     step = manager.latest_step() if step is None else step
     if step is None:
         raise InputError(f"{run_dir}: no checkpoint saved yet")
-    tx = optax.adam(config.train.lr)
+    tx = optimizer(config.train) if tx is None else tx
     abstract = init_state(config.net, tx, jax.random.PRNGKey(0), config.data.n_points)
     state = manager.restore(step, args=ocp.args.StandardRestore(abstract))
     manager.close()

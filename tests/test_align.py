@@ -1,11 +1,10 @@
 import builtins
 import inspect
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-from fmapjax import align, mesh as M
+from fmapjax import align, frames, mesh as M
 from fmapjax.data import synthetic
 from fmapjax.errors import DataError, InputError
 
@@ -52,19 +51,19 @@ def test_alignment_file_roundtrip_and_errors(tmp_path, rng):
     table = {"a": align.Alignment(M.random_rotation(rng), 0.7, "reference:x"),
              "b": align.IDENTITY}
     path = tmp_path / "al.json"
-    align.save_alignments(path, table, meta={"how": "test"})
-    back = align.load_alignments(path)
+    frames.save_alignments(path, table, meta={"how": "test"})
+    back = frames.load_alignments(path)
     assert set(back) == {"a", "b"} and back["a"].method == "reference:x"
     np.testing.assert_allclose(back["a"].rotation, table["a"].rotation, atol=1e-7)
     path.write_text('{"shapes": {"c": {"rotation": [[1, 0], [0, 1]], "confidence": 1, '
                     '"method": "manual"}}}')
     with pytest.raises(DataError, match=r"al.json: shape 'c'.*not a 3×3 rotation"):
-        align.load_alignments(path)
+        frames.load_alignments(path)
     path.write_text('{"shapes": {"d": {"confidence": 1}}}')
     with pytest.raises(DataError, match=r"al.json: shape 'd': malformed"):
-        align.load_alignments(path)
+        frames.load_alignments(path)
     with pytest.raises(DataError, match="no such alignment file"):
-        align.load_alignments(tmp_path / "missing.json")
+        frames.load_alignments(tmp_path / "missing.json")
 
 
 def test_alignment_never_reads_ground_truth(tmp_path, monkeypatch, reference):
@@ -82,8 +81,10 @@ def test_alignment_never_reads_ground_truth(tmp_path, monkeypatch, reference):
         align.reference_rotation(m, reference, resolve_facing=False, cache_dir=tmp_path / "c")
         align.geometric_rotation(m)
     assert not [p for p in opened if p.endswith((".vts", ".baryc_gt"))]
-    hand = Path(__file__).resolve().parents[1] / "benchmarks" / "hand_align.py"
-    for source in (inspect.getsource(align), hand.read_text()):
+    from fmapjax import matching
+
+    for module in (align, frames, matching):
+        source = inspect.getsource(module)
         assert ".vts" not in source and "baryc_gt" not in source and "load_vts" not in source
 
 

@@ -5,9 +5,9 @@ import optax
 import pytest
 
 from fmapjax import fmap, evaluate, geodesics, losses, mesh as M, train
-from fmapjax.align import IDENTITY
-from fmapjax.config import DataConfig
-from fmapjax.data.prepare import prepare_shape, sample_batch
+from fmapjax.config import DataConfig, EvalConfig
+from fmapjax.data.prepare import prepare_shape, sample_batch, sample_points, subsample
+from fmapjax.frames import IDENTITY
 from fmapjax.errors import InputError
 from fmapjax.nets import pointnet2 as P
 from fmapjax.spectral import eigenpairs
@@ -193,23 +193,10 @@ def limb_shapes(s1, s2, k):
             for name, s in (("straight", s1), ("bent", s2))]
 
 
-def learned_error(cfg, params, s1, s2, gt, k):
-    m1, m2 = M.normalise(s1.mesh), M.normalise(s2.mesh)
-    sp1, sp2 = eigenpairs(m1, k), eigenpairs(m2, k)
-    f1 = train.features(cfg, params, jnp.asarray(s1.mesh.vertices, jnp.float32))
-    f2 = train.features(cfg, params, jnp.asarray(s2.mesh.vertices, jnp.float32))
-    A = fmap.project(jnp.asarray(sp1.evecs_trans, jnp.float32), f1)
-    B = fmap.project(jnp.asarray(sp2.evecs_trans, jnp.float32), f2)
-    p2p = fmap.to_p2p(fmap.solve(A, B), jnp.asarray(sp1.evecs, jnp.float32), jnp.asarray(sp2.evecs, jnp.float32))
-    return map_error(p2p, m1, m2, gt)
-
-
 def map_error(p2p_21, m1, m2, gt):
     """Mean geodesic error of p2p_21 against the generated pair's ground truth gt (n2,)."""
-    d1 = geodesics.distances(m1, np.unique(gt)).astype(np.float32)
-    full = np.zeros((m1.n_vertices,) * 2, np.float32)
-    full[np.unique(gt)] = d1
-    return evaluate.geodesic_errors(p2p_21, gt, np.arange(m2.n_vertices), full, 1.0).mean()
+    return evaluate.geodesic_errors(p2p_21, gt, np.arange(m2.n_vertices),
+                                    geodesics.source_rows(m1, gt), 1.0).mean()
 
 
 @pytest.fixture(scope="module")
@@ -250,20 +237,47 @@ def test_steps_through_the_regularised_layer_lower_the_loss(limb_batch):
     assert np.isfinite(history).all() and history[-1] < 0.5 * history[0], history[::10]
 
 
-@pytest.mark.xfail(reason="open (issue 4): on one aligned generated pair the untrained "
-                          "network's map already follows xyz, its error set by how well "
-                          "conditioned its random features are. Here 200 steps leave 41 "
-                          "(untrained 36); 400 steps at lr 1e-3 on fresh samples, from 6 "
-                          "inits, bring it under 0.6x the untrained map in 0/6 (full meshes) "
-                          "and 3-4/6 (training density): python benchmarks/overfit_pair.py; "
-                          "benchmarks/RESULTS.md, 'The overfit test'",
-                   strict=False)
-def test_overfitting_a_pair_improves_the_map(limb_pair, limb_batch):
+def test_a_supervised_loss_through_the_fmap_layer_fits_a_pairs_map(limb_pair):
+    # The network and the lstsq fmap layer can express a pair's ground-truth map: GeomFmaps'
+    # supervised loss ‖C12 − C12_gt‖² on one sample of the generated pair takes the map read
+    # on the full meshes from 40.3 (untrained) to 5.5 in 200 Adam steps at 1e-3 (the k = 20
+    # ground-truth map itself scores 2.3; measured 2026-12-17). The unsupervised loss has
+    # minima far from the true map on a single pair (docs/LAB_NOTES.md, "The overfit test"),
+    # so it is the supervised fit that is a fact here.
     s1, s2, gt = limb_pair
-    start, state, _ = _train(limb_batch, 200, 1e-4, 1.0)
-    untrained = learned_error(SMALL, start.params, s1, s2, gt, 20)
-    trained = learned_error(SMALL, state.params, s1, s2, gt, 20)
-    assert trained < 0.6 * untrained, (untrained, trained)
+    k = 20
+    shapes = limb_shapes(s1, s2, k)
+    rng = np.random.default_rng(0)
+    (x1, et1), (x2, et2) = (subsample(s, sample_points(rng, s, 512)) for s in shapes)
+    xyz = jnp.asarray(np.stack([x1, x2]))
+    et1, et2 = jnp.asarray(et1), jnp.asarray(et2)
+    C_gt = jnp.asarray(shapes[1].evecs_trans[:k] @ shapes[0].evecs[gt, :k])
+    model = P.PointNet2(SMALL)
+
+    def C12(params):
+        f = model.apply(params, xyz)
+        return fmap.solve(et1 @ f[0], et2 @ f[1])
+
+    def error(params):
+        p2p = fmap.to_p2p(C12(params), jnp.asarray(shapes[0].evecs), jnp.asarray(shapes[1].evecs))
+        return map_error(p2p, shapes[0].mesh, shapes[1].mesh, gt)
+
+    tx = optax.adam(1e-3)
+    loss = lambda p: losses.supervised(C12(p), C_gt)  # noqa: E731
+
+    @jax.jit
+    def step(params, opt):
+        value, grads = jax.value_and_grad(loss)(params)
+        updates, opt = tx.update(grads, opt, params)
+        return optax.apply_updates(params, updates), opt, value
+
+    params = model.init(jax.random.PRNGKey(0), xyz)
+    untrained, start_loss = error(params), float(loss(params))
+    opt = tx.init(params)
+    for _ in range(200):
+        params, opt, _ = step(params, opt)
+    assert float(loss(params)) < 0.05 * start_loss
+    assert error(params) < 0.25 * untrained, (untrained, error(params))
 
 
 def _varying_gap(a, b):
@@ -276,19 +290,17 @@ def test_inference_features_follow_the_input_order_and_do_not_depend_on_it(limb_
     # The ball query keeps the first points of each ball in index order, so the plain
     # network's features depend on the vertex order; averaging over random orders (what
     # `learned_features` does) must give nearly the same rows however the input is ordered.
-    from fmapjax import pipeline
-
     xyz = limb_pair[0].mesh.vertices.astype(np.float32)
     params = P.PointNet2(SMALL).init(jax.random.PRNGKey(0), jnp.asarray(xyz[None]))
     q = np.random.default_rng(5).permutation(len(xyz))
-    plain = np.asarray(train.features(SMALL, params, jnp.asarray(xyz)))
-    plain_q = np.asarray(train.features(SMALL, params, jnp.asarray(xyz[q])))
-    mean = np.asarray(pipeline.learned_features(SMALL, params, xyz, orders=8, seed=2))
-    mean_q = np.asarray(pipeline.learned_features(SMALL, params, xyz[q], orders=8, seed=1))
+    plain = np.asarray(P.features(SMALL, params, jnp.asarray(xyz)))
+    plain_q = np.asarray(P.features(SMALL, params, jnp.asarray(xyz[q])))
+    mean = np.asarray(P.learned_features(SMALL, params, xyz, orders=8, seed=2))
+    mean_q = np.asarray(P.learned_features(SMALL, params, xyz[q], orders=8, seed=1))
     assert _varying_gap(plain_q, plain[q]) > 0.6  # order matters to the network itself
     assert _varying_gap(mean_q, mean[q]) < 0.45  # rows follow the input; order averaged out
     with pytest.raises(InputError, match="orders"):
-        pipeline.learned_features(SMALL, params, xyz, orders=0)
+        P.learned_features(SMALL, params, xyz, orders=0)
 
 
 def test_regularised_inference_solve_beats_lstsq(limb_pair):
@@ -300,14 +312,16 @@ def test_regularised_inference_solve_beats_lstsq(limb_pair):
     m1, m2 = M.normalise(s1.mesh), M.normalise(s2.mesh)
     sp1, sp2 = eigenpairs(m1, 20), eigenpairs(m2, 20)
     params = P.PointNet2(SMALL).init(jax.random.PRNGKey(0), jnp.zeros((1, 512, 3)))
-    f1 = pipeline.learned_features(SMALL, params, s1.mesh.vertices, orders=2)
-    f2 = pipeline.learned_features(SMALL, params, s2.mesh.vertices, orders=2)
+    f1 = P.learned_features(SMALL, params, s1.mesh.vertices, orders=2)
+    f2 = P.learned_features(SMALL, params, s2.mesh.vertices, orders=2)
     err = {}
     for mask in ("none", "resolvent"):
-        _, p2p, _ = pipeline.match_features(f1, sp1, f2, sp2, 20, mask, 1.0)
+        _, p2p, _ = pipeline.match_features(f1, sp1, f2, sp2, 20, EvalConfig(mask=mask),
+                                            refine=False)
         err[mask] = map_error(p2p, m1, m2, gt)
     A = fmap.project(jnp.asarray(sp1.evecs_trans, jnp.float32), f1, 20)
     B = fmap.project(jnp.asarray(sp2.evecs_trans, jnp.float32), f2, 20)
-    np.testing.assert_allclose(pipeline.match_features(f1, sp1, f2, sp2, 20, "none")[0],
+    np.testing.assert_allclose(pipeline.match_features(f1, sp1, f2, sp2, 20,
+                                                       EvalConfig(mask="none"), False)[0],
                                fmap.solve(A, B), rtol=1e-4, atol=1e-4)
     assert err["resolvent"] < 0.4 * err["none"], err

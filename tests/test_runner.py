@@ -10,7 +10,7 @@ import jax
 import numpy as np
 import pytest
 
-from fmapjax import align, cli, config as C, pretrained, train
+from fmapjax import align, cli, config as C, frames, model as Mdl, train
 from fmapjax.data import datasets, prepare, synthetic
 from fmapjax.errors import DataError, InputError
 from fmapjax.mesh import rotation_matrix
@@ -86,7 +86,7 @@ def test_a_users_dataset_mesh_in_pieces_keeps_its_ground_truth(tmp_path):
 def test_alignment_from_a_users_file(tmp_path):
     path = tmp_path / "mine.json"
     R = rotation_matrix("y", 30.0)
-    align.save_alignments(path, {"a": align.Alignment(R, 0.5, "by hand")})
+    frames.save_alignments(path, {"a": frames.Alignment(R, 0.5, "by hand")})
     cfg = C.DataConfig(dataset="GEN", alignment=str(path))
     assert np.allclose(prepare.alignments_for(cfg, ["a"])["a"].rotation, R)
     with pytest.raises(DataError, match="mine.json: no alignment for shape 'b'"):
@@ -183,10 +183,12 @@ def test_train_and_eval_end_to_end(gen_root, tmp_path, capsys):
     assert "not a training run" in capsys.readouterr().err
     # a saved model folder loads like a run (one step) but keeps its results out of itself
     saved = tmp_path / "saved"
-    pretrained.save(params, cfg, saved, {})
-    loaded, _ = train.load_params(saved)
-    assert np.allclose(jax.tree_util.tree_leaves(loaded)[0], jax.tree_util.tree_leaves(params)[0],
-                       atol=1e-2)
+    Mdl.save(Mdl.Model(params, cfg), saved, {})
+    loaded = Mdl.load(saved)
+    assert loaded.config == cfg and loaded.label == str(saved)
+    assert np.allclose(jax.tree_util.tree_leaves(loaded.params)[0],
+                       jax.tree_util.tree_leaves(params)[0], atol=1e-2)
+    assert not list(saved.glob("*.tmp*"))  # written atomically: no temporary left
     assert cli.main(common + ["eval", str(saved)]) == 2
     assert "give --out" in capsys.readouterr().err
 

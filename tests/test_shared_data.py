@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from fmapjax import mesh as M
-from fmapjax.spectral import eigenpairs
+from fmapjax.spectral import eigenpairs, laplacian
 
 SETS = {"FAUST_r": ("tr_reg_*.off", 5000), "SCAPE_a": ("mesh*.off", 12500)}
 
@@ -18,25 +18,31 @@ def test_every_shape_loads_preprocesses_and_has_valid_ground_truth(data_root, na
         vts = np.loadtxt(data_root / name / "corres" / (f.stem + ".vts"), dtype=np.int64)
         assert vts.shape == (n_ref,), f
         assert vts.min() >= 1 and vts.max() <= m.n_vertices, f  # 1-based vertex indices
-        spec = eigenpairs(M.normalise(m), 10)
-        assert abs(spec.evals[0]) < 1e-6 and (np.diff(spec.evals) >= 0).all(), f
+        unit = M.normalise(m)
+        spec = eigenpairs(unit, 10)
+        # Each pair solves L φ = λ M φ with the PSD stiffness: a Laplacian of the wrong sign
+        # (negative eigenvalues, clipped to 0 by eigenpairs) or a wrong mass fails here.
+        stiffness, mass = laplacian(unit)
+        residual = stiffness @ spec.evecs - mass[:, None] * spec.evecs * spec.evals
+        assert np.abs(residual).max() < 1e-6 * max(1.0, spec.evals[-1]), f
+        # one connected surface at unit area: a single zero eigenvalue, then λ1 of a human
+        # body (4.3 for tr_reg_000, 5.5 for mesh052)
+        assert abs(spec.evals[0]) < 1e-6 and 2.0 < spec.evals[1] < 10.0, (f, spec.evals[:2])
 
 
 def test_shipped_model_matches_two_faust_test_shapes(data_root, tmp_path):
-    # The default model of `fmapjax match`, through the library path the CLI uses, on two
-    # FAUST_r test shapes it never saw (both stored in the common frame).
-    from fmapjax import align, evaluate, geodesics, pipeline, pretrained
-    from fmapjax.data import datasets, prepare
+    # The default model of `fmapjax match` on two FAUST_r test shapes it never saw (both
+    # stored in the common frame).
+    from fmapjax import evaluate, frames, geodesics, pretrained
+    from fmapjax.data import datasets
 
-    params, cfg = pretrained.load()
+    model = pretrained.load()
     shapes, vts = [], []
     for name in ("tr_reg_080", "tr_reg_081"):
         mesh = datasets.load_shape("FAUST_r", name, data_root)
-        shapes.append(prepare.prepare_shape(name, mesh, align.IDENTITY, cfg.data, tmp_path))
+        shapes.append(model.prepare(name, mesh, frames.IDENTITY, tmp_path))
         vts.append(datasets.load_vts("FAUST_r", name, mesh.n_vertices, data_root))
-    f1, f2 = (pipeline.learned_features(cfg.net, params, s.xyz, cfg.eval.orders) for s in shapes)
-    _, p2p, _ = pipeline.match_features(f1, shapes[0], f2, shapes[1], cfg.data.k,
-                                        cfg.eval.mask, cfg.eval.alpha)
+    _, p2p, _ = model.match(shapes[0], shapes[1], refine=False)
     dist = geodesics.distance_matrix(shapes[0].mesh, cache_dir=tmp_path)
     error = evaluate.geodesic_errors(p2p, vts[0], vts[1], dist, 1.0).mean()
     # measured 2.86 (2026-12-12); the k = 30 ground-truth floor is ~2.7, a flipped or
@@ -47,7 +53,7 @@ def test_shipped_model_matches_two_faust_test_shapes(data_root, tmp_path):
 def _facing_error(data_root, name, alignment, ref_mesh, ref_vts):
     """Angle (degrees) between an aligned FAUST_r shape and the aligned reference, by Kabsch
     on ground-truth correspondences (the test's measurement; alignment never sees them)."""
-    from fmapjax import align
+    from fmapjax import align, frames
     from fmapjax.data import datasets
 
     mesh = align.apply(datasets.load_shape("FAUST_r", name, data_root), alignment)
@@ -56,10 +62,10 @@ def _facing_error(data_root, name, alignment, ref_mesh, ref_vts):
 
 
 def test_shipped_faust_alignments_face_like_tr_reg_000(data_root):
-    from fmapjax import align
+    from fmapjax import align, frames
     from fmapjax.data import datasets, prepare
 
-    table = align.load_alignments(prepare.alignment_file("FAUST_r"))
+    table = frames.load_alignments(prepare.alignment_file("FAUST_r"))
     ref = align.apply(datasets.load_shape("FAUST_r", "tr_reg_000", data_root), table["tr_reg_000"])
     ref_vts = datasets.load_vts("FAUST_r", "tr_reg_000", ref.n_vertices, data_root)
     errors = {n: _facing_error(data_root, n, a, ref, ref_vts) for n, a in table.items()}
@@ -71,7 +77,7 @@ def test_shipped_faust_alignments_face_like_tr_reg_000(data_root):
 def test_learned_rotation_fixes_a_twisted_pose(data_root, tmp_path):
     # tr_reg_098 (pose 8, a test shape) is twisted: the axiomatic fit, good on the torso,
     # leaves it ~38° off the whole-body frame; the learned map's whole-body fit does not.
-    from fmapjax import align, pretrained
+    from fmapjax import align, frames, pretrained
     from fmapjax.data import datasets
 
     ref = datasets.load_shape("FAUST_r", "tr_reg_000", data_root)
@@ -122,7 +128,7 @@ def test_shrec16_partial_names_split_and_ground_truth(data_root):
 
 
 def test_align_cli_learned_refines_a_twisted_pose(data_root, tmp_path, capsys):
-    from fmapjax import align, cli
+    from fmapjax import align, frames, cli
     from fmapjax.data import datasets
 
     off = data_root / "FAUST_r" / "off"
@@ -130,7 +136,7 @@ def test_align_cli_learned_refines_a_twisted_pose(data_root, tmp_path, capsys):
     assert cli.main(["--cache-dir", str(tmp_path), "align", str(off / "tr_reg_098.off"),
                      "--reference", str(off / "tr_reg_000.off"), "--learned", "--out",
                      str(out)]) == 0
-    a = align.load_alignments(out)["tr_reg_098"]
+    a = frames.load_alignments(out)["tr_reg_098"]
     assert a.method == "learned:tr_reg_000.off" and "learned:" in capsys.readouterr().out
     ref = datasets.load_shape("FAUST_r", "tr_reg_000", data_root)
     ref_vts = datasets.load_vts("FAUST_r", "tr_reg_000", ref.n_vertices, data_root)
@@ -141,10 +147,10 @@ def test_learned_consensus_unflips_a_bent_over_scape_pose(data_root, tmp_path):
     # SCAPE_a mesh055 bends far forward: the axiomatic chain left it turned 176°, and the
     # learned pass against one reference kept it there. Scoring each partner's estimate and
     # its half turn by the energy against all five partners does not.
-    from fmapjax import align, pretrained
+    from fmapjax import align, frames, pretrained
     from fmapjax.data import datasets, prepare
 
-    table = align.load_alignments(prepare.alignment_file("SCAPE_a"))
+    table = frames.load_alignments(prepare.alignment_file("SCAPE_a"))
     mesh = datasets.load_shape("SCAPE_a", "mesh055", data_root)
     refs = [(n, datasets.load_shape("SCAPE_a", n, data_root), table[n])
             for n in ("mesh061", "mesh064", "mesh063", "mesh053", "mesh071")]
@@ -165,11 +171,11 @@ def test_aligned_scape_and_faust_agree_on_up_and_forward(data_root, tmp_path):
     # median 6.5°, one (kneeling mesh070) at 38.6° (docs/RESULTS.md). A file entry turned
     # 60° more fails it (forward 60.3°); one turned by a half turn would not (the learned
     # map to a half-turned human is itself left-right flipped, and the refit agrees with it).
-    from fmapjax import align, pretrained
+    from fmapjax import align, frames, pretrained
     from fmapjax.data import datasets, prepare
 
-    faust = align.load_alignments(prepare.alignment_file("FAUST_r"))
-    scape = align.load_alignments(prepare.alignment_file("SCAPE_a"))
+    faust = frames.load_alignments(prepare.alignment_file("FAUST_r"))
+    scape = frames.load_alignments(prepare.alignment_file("SCAPE_a"))
     ref = datasets.load_shape("FAUST_r", "tr_reg_000", data_root)
     model = pretrained.load()
     for name in datasets.shape_names("SCAPE_a", "test", data_root)[:3]:
@@ -187,10 +193,10 @@ def test_agreement_check_turns_a_twisted_scape_pose_and_keeps_a_right_one(data_r
     # twice as much as 90° further round (docs/RESULTS.md), so the check turns it. mesh054's
     # lowest disagreement lies 30° from its right entry (5.7°; 34.9° there) within the flat
     # basin of a right frame, so the check must keep it: an argmin would not.
-    from fmapjax import align, pretrained
+    from fmapjax import align, frames, pretrained
     from fmapjax.data import datasets, prepare
 
-    table = align.load_alignments(prepare.alignment_file("SCAPE_a"))
+    table = frames.load_alignments(prepare.alignment_file("SCAPE_a"))
     ref = align.apply(datasets.load_shape("SCAPE_a", "mesh052", data_root), table["mesh052"])
     ref_vts = datasets.load_vts("SCAPE_a", "mesh052", ref.n_vertices, data_root)
     model = pretrained.load()

@@ -56,6 +56,15 @@ def test_cache_hit_miss_upgrade_corruption(tmp_path):
     assert len(list(path_dir.glob("*.npz"))) == 2 and other.k == 5
 
 
+def test_library_calls_cache_only_where_told(tmp_path, monkeypatch):
+    monkeypatch.setenv("FMAPJAX_CACHE", str(tmp_path / "default"))
+    monkeypatch.setenv("HOME", str(tmp_path / "home"))
+    m = synthetic.sphere(300, seed=5).mesh
+    spec = spectral.cached_eigenpairs(m, 5)
+    assert spec.k == 5 and spec.evecs.dtype == np.float32
+    assert not list(tmp_path.rglob("*.np*"))  # nothing written anywhere
+
+
 def test_geodesics_on_sphere():
     s = synthetic.sphere(3000, seed=1)
     src = np.array([0, 7, 100])
@@ -69,14 +78,25 @@ def test_geodesics_on_sphere():
     assert 0.0 < np.median(rel) < 0.12
 
 
-def test_distance_matrix_cached(tmp_path):
+def test_distance_matrix_cached(tmp_path, monkeypatch):
     m = synthetic.sphere(400, seed=4).mesh
-    d = geodesics.distance_matrix(m, cache_dir=tmp_path)
+    d = np.array(geodesics.distance_matrix(m, cache_dir=tmp_path))
     assert d.shape == (400, 400)
     np.testing.assert_allclose(d, d.T, atol=1e-5)
     np.testing.assert_allclose(d[5], geodesics.distances(m, [5])[0], rtol=1e-6)
-    again = geodesics.distance_matrix(m, cache_dir=tmp_path)
-    assert isinstance(again, np.memmap)
+    np.testing.assert_array_equal(geodesics.distance_matrix(m), d)  # no cache: same matrix
+    (cached,) = (tmp_path / "geodesics").glob("*.npy")
+    real = geodesics.distances
+
+    def refuse(*a, **k):
+        raise AssertionError("recomputed a cached matrix")
+
+    monkeypatch.setattr(geodesics, "distances", refuse)
+    np.testing.assert_array_equal(geodesics.distance_matrix(m, cache_dir=tmp_path), d)  # a hit
+    cached.write_bytes(cached.read_bytes()[:1000])  # truncated by a killed run: recomputed
+    monkeypatch.setattr(geodesics, "distances", real)
+    np.testing.assert_array_equal(geodesics.distance_matrix(m, cache_dir=tmp_path), d)
+    assert [p.name for p in (tmp_path / "geodesics").iterdir()] == [cached.name]
 
 
 def test_tiny_meshes_dense_solve_and_too_few_vertices_for_k():

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fmapjax import align
+from fmapjax import frames
 from fmapjax.config import DataConfig
 from fmapjax.data import datasets
 from fmapjax.errors import DataError, InputError
@@ -36,18 +36,22 @@ class Shape:
     evals: np.ndarray
 
 
+ALIGNMENTS = Path(__file__).resolve().parent / "alignments"
+
+
 def alignment_file(dataset: str) -> Path:
-    """experiments/alignments/DATASET.json beside the package (the repository layout)."""
-    return Path(__file__).resolve().parents[2] / "experiments" / "alignments" / f"{dataset}.json"
+    """The shipped alignment file of a benchmark dataset: fmapjax/data/alignments/DATASET.json
+    (package data, made by benchmarks/alignment.py from the meshes alone)."""
+    return ALIGNMENTS / f"{dataset}.json"
 
 
 def alignments_for(config: DataConfig, names: list[str], seed: int = 0) -> dict:
     """The rotation of every shape under `config.alignment`."""
     if config.alignment == "none":
-        return {n: align.IDENTITY for n in names}
+        return {n: frames.IDENTITY for n in names}
     if config.alignment == "random":
         rng = np.random.default_rng(seed)
-        return {n: align.Alignment(random_rotation(rng), 0.0, "random") for n in names}
+        return {n: frames.Alignment(random_rotation(rng), 0.0, "random") for n in names}
     if config.alignment.endswith(".json"):  # a user's own file (`fmapjax align --out`)
         path = Path(config.alignment)
     elif config.alignment == "file":
@@ -55,7 +59,7 @@ def alignments_for(config: DataConfig, names: list[str], seed: int = 0) -> dict:
     else:
         raise DataError(f"data.alignment={config.alignment!r}: use 'file', a .json file, "
                         "'none' or 'random'")
-    table = align.load_alignments(path)
+    table = frames.load_alignments(path)
     missing = [n for n in names if n not in table]
     if missing:
         raise DataError(f"{path}: no alignment for shape {missing[0]!r} "
@@ -63,10 +67,11 @@ def alignments_for(config: DataConfig, names: list[str], seed: int = 0) -> dict:
     return {n: table[n] for n in names}
 
 
-def prepare_shape(name: str, mesh: Mesh, alignment: align.Alignment, config: DataConfig,
+def prepare_shape(name: str, mesh: Mesh, alignment: frames.Alignment, config: DataConfig,
                   cache_dir=None) -> Shape:
-    """Align, normalise and decompose one mesh."""
-    unit = normalise(align.apply(mesh, alignment))
+    """Align, normalise and decompose one mesh (`config.k` eigenpairs; cached in
+    `cache_dir` if given)."""
+    unit = normalise(frames.apply(mesh, alignment))
     spec = cached_eigenpairs(unit, config.k, cache_dir)
     evals = spec.evals if config.evals == "raw" else spec.evals / spec.evals[-1]
     xyz = scale_to_area(center(unit), config.net_area).vertices.astype(np.float32)
@@ -96,6 +101,19 @@ def prepare(config: DataConfig, split: str | None = None, root=None, cache_dir=N
                           config, cache_dir) for n in it]
 
 
+def sample_points(rng: np.random.Generator, shape: Shape, n_points: int) -> np.ndarray:
+    """(n_points,) random vertex indices of `shape` (with replacement only if it has fewer)."""
+    n = shape.xyz.shape[0]
+    return rng.choice(n, n_points, replace=n < n_points)
+
+
+def subsample(shape: Shape, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(xyz (N, 3), evecs_trans (k, N)) of the vertices `idx` (N,), the basis's columns
+    rescaled by n / N so that projections of sampled features keep their size."""
+    n = shape.xyz.shape[0]
+    return shape.xyz[idx], shape.evecs_trans[:, idx] * (n / len(idx))
+
+
 def sample_batch(shapes: list[Shape], batch: int, n_points: int, seed: int, step: int,
                  yaw_jitter: float = 0.0) -> dict:
     """B random pairs (i ≠ j) with n_points random vertices each, as the train step wants:
@@ -114,12 +132,10 @@ def sample_batch(shapes: list[Shape], batch: int, n_points: int, seed: int, step
     for _ in range(batch):
         i, j = rng.choice(len(shapes), 2, replace=False)
         for tag, s in (("1", shapes[i]), ("2", shapes[j])):
-            n = s.xyz.shape[0]
-            idx = rng.choice(n, n_points, replace=n < n_points)
-            xyz = s.xyz[idx]
+            xyz, evecs_trans = subsample(s, sample_points(rng, s, n_points))
             if yaw_jitter > 0:
                 xyz = xyz @ rotation_matrix("y", yaw_rng.uniform(-yaw_jitter, yaw_jitter)).T
             out["xyz" + tag].append(xyz)
-            out["evecs_trans" + tag].append(s.evecs_trans[:, idx] * (n / n_points))
+            out["evecs_trans" + tag].append(evecs_trans)
             out["evals" + tag].append(s.evals)
     return {key: np.stack(v).astype(np.float32) for key, v in out.items()}

@@ -12,12 +12,16 @@ arrays.
 
 from __future__ import annotations
 
-import dataclasses
+import functools
 from typing import Sequence
 
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
+import numpy as np
+
+from fmapjax.config import PointNet2Config
+from fmapjax.errors import InputError
 
 
 # --------------------------------------------------------------------------------------
@@ -368,20 +372,6 @@ class SharedMLP(nn.Module):
         return out.reshape(*group.shape[:2], c)
 
 
-@dataclasses.dataclass(frozen=True)
-class PointNet2Config:
-    """The extractor's hyper-parameters (defaults: the authors' network)."""
-
-    npoint: tuple = (1024, 256, 64, 16)
-    radius: tuple = (0.1, 0.2, 0.4, 0.8)
-    nsample: tuple = (32, 32, 32, 32)
-    sa_mlp: tuple = ((32, 32, 64), (64, 64, 128), (128, 128, 256), (256, 256, 512))
-    fp_mlp: tuple = ((256, 256), (256, 256), (256, 128), (128, 128, 128))
-    out_dim: int = 128
-    norm: str = "affine"  # "affine" | "batch" | "none" (see _norm_params)
-    random_start: bool = False
-
-
 class PointNet2(nn.Module):
     """xyz (B, n, 3) → per-point features (B, n, out_dim). Needs n ≥ npoint[0]."""
 
@@ -439,3 +429,36 @@ class PointNet2(nn.Module):
                 c = w
             feats = residual_block(feats, tuple(block))
         return feats.reshape(*lead, c)
+
+
+# --------------------------------------------------------------------------------------
+# Inference
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def features(config: PointNet2Config, params, xyz: jax.Array) -> jax.Array:
+    """Per-point features (n, d) of one shape's points xyz (n, 3), in the given order
+    (the ball query depends on it: see `learned_features`)."""
+    return PointNet2(config).apply(params, xyz[None])[0]
+
+
+def learned_features(config: PointNet2Config, params, xyz: np.ndarray, orders: int = 4,
+                     seed: int = 0) -> jax.Array:
+    """(n, d) features of a shape's network input xyz (n, 3), row i for point i: the mean
+    over `orders` seeded random point orders.
+
+    Why random orders: the ball query keeps the first `nsample` points of each ball in index
+    order. Training sees randomly sampled, hence randomly ordered, points, while a mesh's
+    own vertex order is spatially coherent, so fed as stored the network sees lopsided
+    neighbourhoods. On FAUST_r (docs/LAB_NOTES.md) the CPU model scored 23.8 fed as stored,
+    18.4 with one random order and 16.9 with the mean of four (lstsq maps).
+    """
+    if orders < 1:
+        raise InputError(f"orders must be >= 1, got {orders}")
+    xyz = np.asarray(xyz, np.float32)
+    total = 0.0
+    for r in range(orders):
+        perm = np.random.default_rng([seed, r]).permutation(len(xyz))
+        inverse = np.argsort(perm)  # point i sits at position inverse[i] of the permuted input
+        total = total + features(config, params, jnp.asarray(xyz[perm]))[inverse]
+    return total / orders

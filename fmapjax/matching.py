@@ -1,0 +1,201 @@
+"""The matcher users call: two meshes in, a point map in their files' rows out.
+
+`match(src, tgt)` is what `fmapjax match` runs and what a notebook or a user's script
+calls: each input in one piece (`mesh.one_piece`), then either the learned pipeline (a
+`Model`: each input turned into the common frame by `align`, prepared, features, penalised
+fmap, ZoomOut) or the axiomatic one (intrinsic, any frame), and the map carried back to
+every row of the files. `align_meshes` is what `fmapjax align` runs.
+
+Conventions: `p2p_21[i]` is the vertex of SRC (shape 1) matched to vertex i of TGT
+(shape 2), 0-based. Progress lines go to `log` (e.g. `print`); nothing is written.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import time
+
+import numpy as np
+
+from fmapjax import align, pretrained
+from fmapjax.errors import InputError
+from fmapjax.frames import IDENTITY, Alignment
+from fmapjax.mesh import Mesh, one_piece, read_mesh
+from fmapjax.model import Model
+from fmapjax.model import load as load_model
+from fmapjax.pipeline import AxiomaticConfig, match_axiomatic
+
+METHODS = ("auto", "learned", "axiomatic")
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class MatchResult:
+    """A match of TGT (shape 2) to SRC (shape 1).
+
+    p2p_21: (N2,) 0-based, one entry per row of TGT's file (or of the `Mesh` given), each a
+      row of SRC's file: the answer, refined if ZoomOut ran.
+    p2p_21_fitted, p2p_21_refined: (n2,) on the meshes as matched (`mesh_src`, `mesh_tgt`),
+      from the fitted map and after ZoomOut (None if skipped); C12 (k, k) the fitted map.
+    method: 'learned' or 'axiomatic'; alignment_src / alignment_tgt: the rotations into
+      the common frame (`IDENTITY` for the axiomatic method, which needs none), each with
+      its confidence and how it was found.
+    mesh_src, mesh_tgt: the meshes as matched (one piece, turned into the common frame,
+      unit area for the learned method).
+    notes: what was done to the inputs (welds, pieces left out); seconds: time per stage.
+    """
+
+    p2p_21: np.ndarray
+    p2p_21_fitted: np.ndarray
+    p2p_21_refined: np.ndarray | None
+    C12: np.ndarray
+    method: str
+    alignment_src: Alignment
+    alignment_tgt: Alignment
+    mesh_src: Mesh
+    mesh_tgt: Mesh
+    notes: tuple
+    seconds: dict
+
+
+def _as_mesh(mesh_or_path, role: str) -> Mesh:
+    if isinstance(mesh_or_path, Mesh):
+        return mesh_or_path
+    if isinstance(mesh_or_path, (str, os.PathLike)):
+        return read_mesh(mesh_or_path)
+    raise InputError(f"{role}: expected a Mesh or a mesh file path, got "
+                     f"{type(mesh_or_path).__name__}")
+
+
+def in_one_piece(mesh_or_path, role: str, rest: str = "") -> tuple[Mesh, str]:
+    """(the input as `mesh.one_piece` leaves it, a note naming it and what was done, or
+    ''); `rest` ends the note when a piece was left out."""
+    mesh = _as_mesh(mesh_or_path, role)
+    part, note, left_out = one_piece(mesh)
+    if note:
+        note = f"{role} {mesh.name}: {note}" + (f"; {rest}" if left_out and rest else "")
+    return part, note
+
+
+def to_file_indices(p2p_21: np.ndarray, mesh1: Mesh, mesh2: Mesh) -> np.ndarray:
+    """Map a p2p_21 (n2,) between meshes as matched back to the rows of their files: one
+    entry per row of mesh2's file (a row left out of mesh2, unreferenced, welded or on
+    another piece, takes the match of the kept vertex nearest to it), each a row of
+    mesh1's file. mesh1, mesh2 in their files' frames (`Mesh.kept`, `Mesh.file_vertices`)."""
+    from scipy.spatial import cKDTree
+
+    out = np.asarray(p2p_21, dtype=np.int64)
+    if mesh1.kept is not None:
+        out = mesh1.kept[out]
+    if mesh2.kept is not None:
+        out = out[cKDTree(mesh2.vertices).query(mesh2.file_vertices)[1]]
+    return out
+
+
+def resolve_model(model) -> Model:
+    """A `Model`, or one loaded from a run or saved-model folder; None: the shipped one."""
+    return model if isinstance(model, Model) else load_model(model)
+
+
+def choose_method(method: str, model) -> str:
+    """'learned' or 'axiomatic' for `method` ('auto': learned when a model is given or
+    shipped)."""
+    if method not in METHODS:
+        raise InputError(f"method={method!r}: use one of {', '.join(METHODS)}")
+    if method != "auto":
+        return method
+    return "learned" if model is not None or pretrained.available() else "axiomatic"
+
+
+def common_frames(src: Mesh, tgt: Mesh, model: Model, rotation_src: Alignment | None = None,
+           rotation_tgt: Alignment | None = None, cache_dir=None) -> tuple[Alignment, Alignment]:
+    """(SRC's, TGT's) rotations into the common frame, where not given: SRC's from its
+    principal axes and votes (`align.geometric_rotation`), TGT's by `align.align_to` SRC."""
+    a_src = rotation_src or align.geometric_rotation(src)
+    a_tgt = rotation_tgt or align.align_to(tgt, src, a_src, model, "SRC", cache_dir=cache_dir)
+    return a_src, a_tgt
+
+
+def match(src, tgt, method: str = "auto", model=None, align_inputs: bool = True,
+          rotation_src: Alignment | None = None, rotation_tgt: Alignment | None = None,
+          zoomout: bool = True, cache_dir=None, log=None) -> MatchResult:
+    """Match TGT to SRC; see the module docstring and `MatchResult`.
+
+    src, tgt: `Mesh`es in their files' rows (as `read_mesh` gives) or mesh file paths.
+    method: 'auto', 'learned' or 'axiomatic'. model: a `Model`, a run or saved-model folder,
+    or None (the shipped model). align_inputs: False trusts the given frames (learned
+    method); rotation_src / rotation_tgt set a frame by hand. zoomout: refine (default).
+    cache_dir: where spectra are cached (None: nowhere). log: called with progress lines.
+    """
+    say = log or (lambda line: None)
+    method = choose_method(method, model)
+    t0 = time.perf_counter()
+    src, note_src = in_one_piece(src, "SRC", "the map lands on it only")
+    tgt, note_tgt = in_one_piece(tgt, "TGT", "the other pieces' vertices take the match of "
+                                             "their nearest vertex on it")
+    notes = tuple(n for n in (note_src, note_tgt) if n)
+    for n in notes:
+        say(n)
+    seconds = {}
+    if method == "axiomatic":
+        m = match_axiomatic(src, tgt, AxiomaticConfig(), refine=zoomout, cache_dir=cache_dir)
+        seconds = dict(m.seconds)
+        fitted, refined, C12 = m.p2p_21, m.p2p_21_zo, m.C12
+        a_src = a_tgt = IDENTITY
+        shown_src, shown_tgt = src, tgt
+    else:
+        model = resolve_model(model)
+        cfg = model.config
+        say(f"model: {model.label} (trained on {cfg.data.dataset}; inputs centred, unit area "
+            f"for the spectrum, area {cfg.data.net_area} for the network, as in training)")
+        t1 = time.perf_counter()
+        if align_inputs:
+            a_src, a_tgt = common_frames(src, tgt, model, rotation_src, rotation_tgt, cache_dir)
+        else:
+            a_src, a_tgt = rotation_src or IDENTITY, rotation_tgt or IDENTITY
+        for role, a in (("SRC", a_src), ("TGT", a_tgt)):
+            say(f"  {role} rotation ({a.method}, confidence {a.confidence:.2f}): "
+                f"{np.round(a.rotation, 3).tolist()}")
+        seconds["align"] = time.perf_counter() - t1
+        t1 = time.perf_counter()
+        s1 = model.prepare("SRC", src, a_src, cache_dir)
+        s2 = model.prepare("TGT", tgt, a_tgt, cache_dir)
+        seconds["spectrum"] = time.perf_counter() - t1
+        t1 = time.perf_counter()
+        feats = (model.features(s1), model.features(s2))
+        seconds["features"] = time.perf_counter() - t1
+        t1 = time.perf_counter()
+        C12, fitted, refined = model.match(s1, s2, refine=zoomout, feats=feats)
+        seconds["fmap"] = time.perf_counter() - t1
+        shown_src, shown_tgt = s1.mesh, s2.mesh
+    best = fitted if refined is None else refined
+    seconds["total"] = time.perf_counter() - t0
+    return MatchResult(to_file_indices(best, src, tgt), fitted, refined, np.asarray(C12),
+                       method, a_src, a_tgt, shown_src, shown_tgt, notes, seconds)
+
+
+def align_meshes(meshes, reference, model=None, learned: bool = False,
+                 flip_check: bool = False, cache_dir=None, log=None) -> dict[str, Alignment]:
+    """{name: Alignment} putting each of `meshes` (paths or `Mesh`es) in the frame of
+    `reference` (taken as the common frame), by `align.align_to`: the axiomatic fit, and
+    with `learned` the learned refinement and agreement check of `model` (None: the
+    shipped one). Names are the files' stems (a `Mesh`'s name's stem)."""
+    from pathlib import Path
+
+    say = log or (lambda line: None)
+    fitted = "the rotation is fitted on it"
+    reference, note = in_one_piece(reference, "reference", fitted)
+    if note:
+        say(note)
+    ref_name = Path(reference.name).name or "reference"
+    model = resolve_model(model) if learned else None
+    out = {}
+    for item in meshes:
+        mesh, note = in_one_piece(item, "mesh", fitted)
+        if note:
+            say(note)
+        a = align.align_to(mesh, reference, IDENTITY, model, ref_name, flip_check, cache_dir)
+        out[Path(mesh.name).stem] = a
+        say(f"{mesh.name}: {a.method}, confidence {a.confidence:.2f}, "
+            f"rotation {a.rotation.round(3).tolist()}")
+    return out

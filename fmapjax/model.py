@@ -1,0 +1,114 @@
+"""A trained feature network as one object: its params, the config it was trained with,
+and the inference it implies (shape preparation, features, the learned match).
+
+`load(path)` reads the shipped model (path None), a saved model folder (params.msgpack as
+float16 + config.json, as `save` writes and `fmapjax/pretrained/` ships) or a training run
+folder (its latest orbax checkpoint). Everything downstream (`align`, `matching`, the CLI)
+takes a `Model`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from fmapjax.config import ExperimentConfig, from_dict, to_dict
+from fmapjax.data.prepare import Shape, prepare_shape
+from fmapjax.errors import InputError
+from fmapjax.files import atomic_write, atomic_write_text
+from fmapjax.frames import Alignment
+from fmapjax.mesh import Mesh
+
+SHIPPED = Path(__file__).resolve().parent / "pretrained" / "faust_cpu"
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Model:
+    """params: the network's pytree (float32); config: the `ExperimentConfig` it was
+    trained with (network, data frame and scale, k, inference settings in `config.eval`);
+    label: where it came from, for messages."""
+
+    params: Any
+    config: ExperimentConfig
+    label: str = ""
+
+    def prepare(self, name: str, mesh: Mesh, alignment: Alignment, cache_dir=None,
+                k: int = 0) -> Shape:
+        """`mesh` turned by `alignment`, at unit area, with the `config.k_spectrum`
+        eigenpairs inference needs (at least `k`) and the network input at the training
+        scale."""
+        data = self.config.inference_data()
+        if k > data.k:
+            data = dataclasses.replace(data, k=k)
+        return prepare_shape(name, mesh, alignment, data, cache_dir)
+
+    def features(self, shape: Shape):
+        """(n, d) per-vertex features, averaged over `config.eval.orders` point orders."""
+        from fmapjax.nets.pointnet2 import learned_features
+
+        return learned_features(self.config.net, self.params, shape.xyz, self.config.eval.orders)
+
+    def projection(self, shape: Shape):
+        """(k, d) sampled spectral projection of the features (`pipeline.sampled_projection`):
+        the cheap estimate for searches over many frames of one shape."""
+        from fmapjax.pipeline import sampled_projection
+
+        return sampled_projection(self.config.net, self.params, shape, self.config.data.k)
+
+    def match(self, shape1: Shape, shape2: Shape, refine: bool = True, feats=None):
+        """(C12, p2p_21, p2p_21 after ZoomOut or None) between two prepared shapes, with
+        `config.eval`'s settings (`pipeline.match_features`); `feats` = (F1, F2) reuses
+        features already computed."""
+        from fmapjax.pipeline import match_features
+
+        f1, f2 = feats if feats is not None else (self.features(shape1), self.features(shape2))
+        return match_features(f1, shape1, f2, shape2, self.config.data.k, self.config.eval,
+                              refine)
+
+
+def is_saved(folder) -> bool:
+    """True if `folder` is a saved model folder (params.msgpack and config.json)."""
+    folder = Path(folder)
+    return (folder / "params.msgpack").is_file() and (folder / "config.json").is_file()
+
+
+def save(model: Model, folder, meta: dict) -> None:
+    """Write params.msgpack (float16), config.json and meta.json (command, figures), each
+    atomically."""
+    import jax
+    from flax import serialization
+
+    folder = Path(folder)
+    half = jax.tree_util.tree_map(lambda a: np.asarray(a, np.float16), model.params)
+    atomic_write(folder / "params.msgpack",
+                 lambda f: f.write(serialization.msgpack_serialize(half)))
+    atomic_write_text(folder / "config.json", json.dumps(to_dict(model.config), indent=1))
+    atomic_write_text(folder / "meta.json", json.dumps(meta, indent=1))
+
+
+def load(path=None, step: int | None = None) -> Model:
+    """The shipped model (path None), a saved model folder, or a training run's checkpoint
+    (latest unless `step`). Errors name the folder."""
+    import jax
+    import jax.numpy as jnp
+
+    folder = SHIPPED if path is None else Path(path)
+    label = "the shipped pretrained model" if path is None else str(path)
+    if is_saved(folder):
+        if step is not None:
+            raise InputError(f"{folder}: a saved model holds one step; a step does not apply")
+        from flax import serialization
+
+        raw = serialization.msgpack_restore((folder / "params.msgpack").read_bytes())
+        params = jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float32), raw)
+        config = from_dict(json.loads((folder / "config.json").read_text()), str(folder))
+        return Model(params, config, label)
+    if path is None:
+        raise InputError(f"{folder}: the shipped model is missing (params.msgpack, config.json)")
+    from fmapjax.train import load_params
+
+    return Model(*load_params(folder, step), label)
