@@ -35,6 +35,7 @@ from fmapjax import align, cli, evaluate, geodesics, mesh as M, pretrained  # no
 from fmapjax.data import datasets as D  # noqa: E402
 
 root = common.data_root()
+CACHE = common.cache_dir()
 model = pretrained.load()
 print(f"fmapjax match, TGT's rotation before / after align.agreement_rotation; {common.machine()}")
 print("| pair | error before | error after | check | check s |\n|---|---|---|---|---|")
@@ -44,19 +45,19 @@ with tempfile.TemporaryDirectory() as tmp:
         ds, a, b = pair.split(":")
         src, tgt = D.load_shape(ds, a, root), D.load_shape(ds, b, root)
         a_src = align.geometric_rotation(src)
-        a_tgt = align.learned_rotation(tgt, align.reference_rotation(tgt, src, a_src, "SRC"),
-                                       src, a_src, model, "SRC")
+        a_tgt = align.learned_rotation(tgt, align.reference_rotation(tgt, src, a_src, "SRC", CACHE),
+                                       src, a_src, model, "SRC", cache_dir=CACHE)
         t = time.perf_counter()
-        checked = align.agreement_rotation(tgt, a_tgt, [("SRC", src, a_src)], model)[0]
+        checked = align.agreement_rotation(tgt, a_tgt, [("SRC", src, a_src)], model,
+                                           cache_dir=CACHE)[0]
         seconds = time.perf_counter() - t
         v1 = D.load_vts(ds, a, src.n_vertices, root)
         v2 = D.load_vts(ds, b, tgt.n_vertices, root)
-        dist1 = np.zeros((src.n_vertices,) * 2, np.float32)
-        dist1[np.unique(v1)] = geodesics.distances(M.normalise(src), np.unique(v1))
+        dist1 = geodesics.source_rows(M.normalise(src), v1)
         errors = []
         for rotation in (a_tgt, checked):
             with contextlib.redirect_stdout(io.StringIO()):
-                cli.main(["match", str(root / ds / "off" / f"{a}.off"),
+                cli.main(["--cache-dir", str(CACHE), "match", str(root / ds / "off" / f"{a}.off"),
                           str(root / ds / "off" / f"{b}.off"), "--out", f"{tmp}/out",
                           "--rotation-src", json.dumps(a_src.to_json()["rotation"]),
                           "--rotation-tgt", json.dumps(rotation.to_json()["rotation"])])

@@ -7,7 +7,7 @@ read here only to measure them: for shapes i and the dataset's reference shape r
 corresponding points gives the rotation between them, and the error of shape i is the
 angle of the residual rotation between aligned i and aligned r. The absolute frame of the
 reference is checked against the stored up axis. --write saves the alignments as
-experiments/alignments/NAME.json. Also: the same on randomly rotated copies (seeded, any
+fmapjax/data/alignments/NAME.json. Also: the same on randomly rotated copies (seeded, any
 rotation in SO(3)) of every shape, to show the method does not depend on the input frame;
 and with --cross-check, whether a dataset's file agrees with FAUST_r's frame (no ground
 truth: see the option's help).
@@ -30,7 +30,7 @@ ap.add_argument("--consensus", type=int, default=0, metavar="K",
                 help="second pass: each shape against K other shapes aligned by the first pass "
                      "(and the reference), combined by rotation consensus")
 ap.add_argument("--from-file", action="store_true",
-                help="take the first pass from experiments/alignments/NAME.json")
+                help="take the first pass from fmapjax/data/alignments/NAME.json")
 ap.add_argument("--learned", action="store_true",
                 help="last pass: refine each shape with the shipped model (align.learned_rotation) "
                      "against the dataset's reference")
@@ -60,20 +60,18 @@ warnings.simplefilter("ignore")
 
 import numpy as np  # noqa: E402
 
-from fmapjax import align, mesh as M  # noqa: E402
+from fmapjax import align, frames, mesh as M  # noqa: E402
 from fmapjax.data import datasets as D  # noqa: E402
+from fmapjax.data.prepare import alignment_file  # noqa: E402
 
 root = common.data_root()
+CACHE = common.cache_dir()
 # Each dataset's reference shape and, for a chain, the shape that puts the reference in the
 # common frame: SCAPE_a shapes match best to another SCAPE_a shape, so mesh052 is aligned
 # to FAUST_r's tr_reg_000 first and the others to it. SMAL_r: relative to its first shape.
 REFERENCE = {"FAUST_r": ("FAUST_r", "tr_reg_000", None),
              "SCAPE_a": ("SCAPE_a", "mesh052", ("FAUST_r", "tr_reg_000")),
              "SMAL_r": ("SMAL_r", None, None)}
-
-
-def angle(R):
-    return float(np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1))))
 
 
 def partners(meshes, table, s, k):
@@ -87,19 +85,19 @@ for name in args.datasets:
     ref_shape = ref_shape or shapes[0]
     ref_mesh = D.load_shape(ref_ds, ref_shape, root)
     humans = name != "SMAL_r"
-    ref_alignment = align.IDENTITY
+    ref_alignment = frames.IDENTITY
     if chain:
         ref_alignment = align.reference_rotation(ref_mesh, D.load_shape(*chain, root),
-                                                 align.IDENTITY, "/".join(chain))
+                                                 frames.IDENTITY, "/".join(chain), CACHE)
     meshes = {s: D.load_shape(name, s, root) for s in shapes}
-    out = Path(__file__).resolve().parents[1] / "experiments" / "alignments" / f"{name}.json"
+    out = alignment_file(name)
     t0 = time.perf_counter()
     if args.from_file:
-        auto = align.load_alignments(out)
+        auto = frames.load_alignments(out)
         previous = json.loads(out.read_text())["meta"]
     else:
         auto = {s: align.reference_rotation(m, ref_mesh, ref_alignment, f"{ref_ds}/{ref_shape}",
-                                            resolve_facing=humans)
+                                            CACHE, resolve_facing=humans)
                 for s, m in meshes.items()}
     if args.consensus:
         first = dict(auto)
@@ -107,7 +105,7 @@ for name in args.datasets:
         for s, m in meshes.items():
             refs = [(f"{ref_ds}/{ref_shape}", ref_mesh, ref_alignment)]
             refs += [(p, meshes[p], first[p]) for p in picks if p != s][: args.consensus]
-            auto[s] = align.consensus_rotation(m, refs, resolve_facing=humans)
+            auto[s] = align.consensus_rotation(m, refs, CACHE, resolve_facing=humans)
     if args.learned:
         from fmapjax import pretrained
 
@@ -115,13 +113,13 @@ for name in args.datasets:
         ref_key = ref_shape
         if chain:  # the chain's reference itself, refined against the chain's shape
             auto[ref_key] = align.learned_rotation(ref_mesh, auto[ref_key],
-                                                   D.load_shape(*chain, root), align.IDENTITY,
-                                                   model, "/".join(chain))
+                                                   D.load_shape(*chain, root), frames.IDENTITY,
+                                                   model, "/".join(chain), cache_dir=CACHE)
         for s in shapes:
             if s != ref_key:
                 auto[s] = align.learned_rotation(meshes[s], auto[s], ref_mesh, auto[ref_key],
                                                  model, f"{ref_ds}/{ref_shape}",
-                                                 flip_check=args.flip_check)
+                                                 flip_check=args.flip_check, cache_dir=CACHE)
     if args.learned_consensus:
         import jax
 
@@ -131,7 +129,7 @@ for name in args.datasets:
         so_far = dict(auto)
         for s in shapes:
             refs = partners(meshes, so_far, s, args.learned_consensus)
-            auto[s] = align.learned_consensus_rotation(meshes[s], refs, model)
+            auto[s] = align.learned_consensus_rotation(meshes[s], refs, model, CACHE)
             print(f"  {s}: {auto[s].method} confidence {auto[s].confidence:.2f}", flush=True)
             jax.clear_caches()  # each new pair of mesh sizes compiles anew; keep memory flat
     if args.agreement:
@@ -143,15 +141,16 @@ for name in args.datasets:
         so_far = dict(auto)
         for s in args.only or shapes:
             refs = partners(meshes, so_far, s, args.agreement)
-            auto[s], table = align.agreement_rotation(meshes[s], so_far[s], refs, model)
+            auto[s], table = align.agreement_rotation(meshes[s], so_far[s], refs, model,
+                                                      cache_dir=CACHE)
             kept = table[len(table) // 2, 1]
             print(f"  {s}: disagreement kept {kept:.4f}, lowest {table[:, 1].min():.4f} at yaw "
                   f"{table[table[:, 1].argmin(), 0]:+.0f}"
                   + (" -> turned" if auto[s] is not so_far[s] else ""), flush=True)
             jax.clear_caches()
     secs = (time.perf_counter() - t0) / len(shapes)
-    if out.exists():  # hand-set entries (benchmarks/hand_align.py) survive a regeneration
-        kept = {s: a for s, a in align.load_alignments(out).items() if a.method.startswith("manual")}
+    if out.exists():  # hand-set entries (method "manual...") survive a regeneration
+        kept = {s: a for s, a in frames.load_alignments(out).items() if a.method.startswith("manual")}
         auto.update(kept)
         if kept:
             print(f"  kept hand-set entries: {', '.join(sorted(kept))}")
@@ -165,7 +164,7 @@ for name in args.datasets:
         command = " ".join(["python benchmarks/alignment.py"] + sys.argv[1:])
         if args.from_file:  # this run's passes continue the file's own
             first, command = previous["method"], previous["command"] + " && " + command
-        align.save_alignments(out, auto, meta={
+        frames.save_alignments(out, auto, meta={
             "method": first
                       + (f"; second pass: consensus over {args.consensus} other shapes aligned "
                          "by the first pass and the reference" if args.consensus else "")
@@ -190,9 +189,9 @@ for name in args.datasets:
     for label, result in (("reference", auto), ("geometric", geo)):
         errs = []
         for s in shapes:
-            ai, ar = align.apply(meshes[s], result[s]), align.apply(meshes[ds_ref], result[ds_ref])
-            R = align.kabsch(ai.vertices[vts[s]], ar.vertices[vts[ds_ref]])
-            errs.append(angle(R))
+            ai, ar = frames.apply(meshes[s], result[s]), frames.apply(meshes[ds_ref], result[ds_ref])
+            R = frames.kabsch(ai.vertices[vts[s]], ar.vertices[vts[ds_ref]])
+            errs.append(frames.rotation_angle(R))
         errs = np.array(errs)
         up_true = {"+y": [0, 1.0, 0], "+x": [1.0, 0, 0]}[D.spec(name).up]
         up_err = [float(np.degrees(np.arccos(np.clip((result[s].rotation @ up_true)[1], -1, 1))))
@@ -209,8 +208,8 @@ for name in args.datasets:
         for s in shapes:
             Q = M.random_rotation(rng)
             a = align.reference_rotation(M.rotate(meshes[s], Q), ref_mesh, ref_alignment,
-                                         resolve_facing=humans)
-            errs.append(angle(a.rotation @ Q @ auto[s].rotation.T))
+                                         cache_dir=CACHE, resolve_facing=humans)
+            errs.append(frames.rotation_angle(a.rotation @ Q @ auto[s].rotation.T))
         errs = np.array(errs)
         print(f"{name} reference, randomly rotated inputs: deviation from the unrotated "
               f"result median {np.median(errs):.1f} deg, max {errs.max():.1f}", flush=True)
@@ -218,18 +217,17 @@ if args.cross_check:
     import jax
 
     from fmapjax import pretrained
-    from fmapjax.data.prepare import alignment_file
 
     model = pretrained.load()
     faust_ref = D.load_shape("FAUST_r", "tr_reg_000", root)
-    faust_al = align.load_alignments(alignment_file("FAUST_r"))["tr_reg_000"]
+    faust_al = frames.load_alignments(alignment_file("FAUST_r"))["tr_reg_000"]
     for name in args.datasets:
-        table = align.load_alignments(alignment_file(name))
+        table = frames.load_alignments(alignment_file(name))
         turns, ups = {}, {}
         for s, a in table.items():
             R = align.learned_rotation(D.load_shape(name, s, root), a, faust_ref, faust_al, model,
-                                       "FAUST_r/tr_reg_000").rotation @ a.rotation.T
-            turns[s], ups[s] = angle(R), float(np.degrees(np.arccos(np.clip(R[1, 1], -1, 1))))
+                                       "FAUST_r/tr_reg_000", cache_dir=CACHE).rotation @ a.rotation.T
+            turns[s], ups[s] = frames.rotation_angle(R), float(np.degrees(np.arccos(np.clip(R[1, 1], -1, 1))))
             jax.clear_caches()
         t = np.array(list(turns.values()))
         worst = max(turns, key=turns.get)

@@ -46,13 +46,7 @@ def load(i):
 
 
 meshes = {i: load(i) for i in sorted({i for p in pairs for i in p})}
-dist = {}
-for i, (m, vts) in meshes.items():
-    n = M.normalise(m)
-    u = np.unique(vts)
-    d = np.zeros((m.n_vertices, m.n_vertices), np.float32)
-    d[u] = geodesics.distances(n, u)
-    dist[i] = d
+dist = {i: geodesics.source_rows(M.normalise(m), vts) for i, (m, vts) in meshes.items()}
 
 
 def err(i, j, p2p):

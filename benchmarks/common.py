@@ -25,6 +25,13 @@ def data_root() -> Path:
     return Path(os.environ.get("FMAPJAX_DATA", Path(__file__).resolve().parents[2] / "shared" / "data"))
 
 
+def cache_dir() -> Path:
+    """Where the benchmarks cache spectra and geodesics: the command line's cache folder."""
+    from fmapjax.spectral import default_cache_dir
+
+    return default_cache_dir()
+
+
 def median_time(fn, repeats: int = 3) -> float:
     times = []
     for _ in range(repeats):

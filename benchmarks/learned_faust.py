@@ -41,11 +41,11 @@ ap.add_argument("--curve-every", type=int, default=100, metavar="STEPS",
 ap.add_argument("--inference", action="store_true")
 ap.add_argument("--alignments", default=None, metavar="FILE",
                 help="(b)'s alignment file (default: the one the run trained with, RUN_DIR/"
-                     "alignments.json, or for a saved model folder experiments/alignments/"
+                     "alignments.json, or for a saved model folder fmapjax/data/alignments/"
                      "FAUST_r.json)")
 ap.add_argument("--learned-align", action="store_true",
                 help="(c): refine each alignment with align.learned_rotation (this model, "
-                     "half-turn check), as experiments/alignments/FAUST_r.json now is")
+                     "half-turn check), as fmapjax/data/alignments/FAUST_r.json now is")
 args = ap.parse_args()
 warnings.simplefilter("ignore")
 
@@ -53,10 +53,14 @@ import jax  # noqa: E402
 import numpy as np  # noqa: E402
 import orbax.checkpoint as ocp  # noqa: E402
 
-from fmapjax import align, evaluate, geodesics, mesh as M, pipeline, train  # noqa: E402
+import dataclasses  # noqa: E402
+
+from fmapjax import align, evaluate, frames, geodesics, mesh as M, model as Mdl, pipeline, train  # noqa: E402
 from fmapjax.data import datasets as D, prepare  # noqa: E402
+from fmapjax.nets.pointnet2 import features, learned_features  # noqa: E402
 
 root = common.data_root()
+CACHE = common.cache_dir()
 rng = np.random.default_rng(args.seed)
 if args.dataset == "FAUST_r":
     ids = [f"tr_reg_{i:03d}" for i in (range(80, 100) if args.split == "test" else range(80))]
@@ -66,21 +70,22 @@ else:
     ids = D.shape_names(args.dataset, args.split, root)
     pairs = [(a, b) for a in ids for b in ids if a < b]
 names = sorted({n for p in pairs for n in p})
-params, cfg = train.load_params(args.run_dir)
+model = Mdl.load(args.run_dir)
+params, cfg = model.params, model.config
 data = cfg.data
 raw = {n: D.load_shape(args.dataset, n, root) for n in names}
 vts = {n: D.load_vts(args.dataset, n, raw[n].n_vertices, root) for n in names}
 # Geodesics do not change under the rotations compared below: one matrix per shape, read once
 # (a rotated copy would otherwise hash to a new cache entry and be recomputed).
-dists = {n: geodesics.distance_matrix(M.normalise(raw[n])) for n in names}
+dists = {n: geodesics.distance_matrix(M.normalise(raw[n]), cache_dir=CACHE) for n in names}
 run_al = Path(args.run_dir) / "alignments.json"
 if args.dataset != "FAUST_r" or not run_al.is_file():
     run_al = prepare.alignment_file(args.dataset)
-stored_al = align.load_alignments(args.alignments or run_al)
+stored_al = frames.load_alignments(args.alignments or run_al)
 
 
 def prepared(alignments):
-    return {n: prepare.prepare_shape(n, raw[n], alignments[n], data) for n in names}
+    return {n: prepare.prepare_shape(n, raw[n], alignments[n], data, CACHE) for n in names}
 
 
 def score(shapes, p, orders=None, mask=None, alphas=None):
@@ -88,9 +93,9 @@ def score(shapes, p, orders=None, mask=None, alphas=None):
     orders=0: the network on the stored vertex order."""
     orders = cfg.eval.orders if orders is None else orders
     if orders == 0:
-        feats = {n: train.features(cfg.net, p, s.xyz) for n, s in shapes.items()}
+        feats = {n: features(cfg.net, p, s.xyz) for n, s in shapes.items()}
     else:
-        feats = {n: pipeline.learned_features(cfg.net, p, s.xyz, orders) for n, s in shapes.items()}
+        feats = {n: learned_features(cfg.net, p, s.xyz, orders) for n, s in shapes.items()}
     alphas = alphas or [cfg.eval.alpha]
     errs = []
     for i, j in pairs:
@@ -98,8 +103,9 @@ def score(shapes, p, orders=None, mask=None, alphas=None):
         d = dists[a.name]
         row = []
         for alpha in alphas:
+            options = dataclasses.replace(cfg.eval, mask=mask or cfg.eval.mask, alpha=alpha)
             _, p2p, _ = pipeline.match_features(feats[a.name], a, feats[b.name], b, cfg.data.k,
-                                                mask or cfg.eval.mask, alpha)
+                                                options, refine=False)
             row.append(evaluate.geodesic_errors(p2p, vts[a.name], vts[b.name], d, 1.0).mean())
         errs.append(row)
     errs = np.array(errs).T
@@ -107,7 +113,7 @@ def score(shapes, p, orders=None, mask=None, alphas=None):
 
 
 aligned = prepared(stored_al)
-init = train.init_state(cfg.net, __import__("optax").adam(1e-4),
+init = train.init_state(cfg.net, train.optimizer(cfg.train),
                         jax.random.PRNGKey(cfg.train.seed), cfg.data.n_points)
 if args.inference:
     alphas = [0.3, 1.0, 3.0, 10.0]
@@ -133,7 +139,7 @@ if args.curve:
         e = score(aligned, train.load_params(args.run_dir, s)[0])
         print(f"| {s} | {e.mean():.2f} | {np.median(e):.2f} |", flush=True)
 
-ea = score(prepared({n: align.IDENTITY for n in names}), params)
+ea = score(prepared({n: frames.IDENTITY for n in names}), params)
 eb = score(aligned, params)
 ref = D.load_shape("FAUST_r", "tr_reg_000", root)
 rot_rng = np.random.default_rng(1)
@@ -144,15 +150,15 @@ for n in names:
     if args.dataset == "SCAPE_a":
         refs = [(p, D.load_shape(args.dataset, p, root), stored_al[p])
                 for p in align.confident_partners(stored_al, n, 5)]
-        a = align.learned_consensus_rotation(m, refs, (params, cfg))
-        a = align.agreement_rotation(m, a, refs, (params, cfg))[0]
+        a = align.learned_consensus_rotation(m, refs, model, CACHE)
+        a = align.agreement_rotation(m, a, refs, model, cache_dir=CACHE)[0]
         jax.clear_caches()  # each new pair of mesh sizes compiles anew
     else:
-        a = align.reference_rotation(m, ref, align.IDENTITY, "FAUST_r/tr_reg_000")
+        a = align.reference_rotation(m, ref, frames.IDENTITY, "FAUST_r/tr_reg_000", CACHE)
         if args.learned_align:
-            a = align.learned_rotation(m, a, ref, align.IDENTITY, (params, cfg),
-                                       "FAUST_r/tr_reg_000", flip_check=True)
-    turned[n] = prepare.prepare_shape(n, m, a, data)
+            a = align.learned_rotation(m, a, ref, frames.IDENTITY, model, "FAUST_r/tr_reg_000",
+                                       flip_check=True, cache_dir=CACHE)
+    turned[n] = prepare.prepare_shape(n, m, a, data, CACHE)
 ec = score(turned, params)
 print(f"\n{len(pairs)} {args.dataset} {args.split} pairs (seed {args.seed}), {args.run_dir} step "
       f"{cfg.train.steps}, {common.machine()}")

@@ -36,8 +36,14 @@ common.pin_threads(args.threads)
 # The peer runs first, before this process imports JAX or allocates: Linux carries a
 # parent's resident size into a child's ru_maxrss at fork + exec, which would inflate it.
 theirs = None
-if not args.no_peer:
-    peer = Path(__file__).resolve().parents[2] / "shared" / "peers" / "torch_pointnet2_fmap_step.py"
+peer = Path(__file__).resolve().parents[2] / "shared" / "peers" / "torch_pointnet2_fmap_step.py"
+if not args.no_peer and not Path(args.torch_python).is_file():
+    print(f"torch peer: not run, no interpreter at {args.torch_python} (make one with "
+          "`python -m venv venv-torch && venv-torch/bin/pip install torch==2.13.0`, or pass "
+          "--torch-python PATH); timing fmapjax's step alone")
+elif not args.no_peer and not peer.is_file():
+    print(f"torch peer: not run, {peer} is missing; timing fmapjax's step alone")
+elif not args.no_peer:
     cmd = [args.torch_python, str(peer), "--points", str(args.points), "--pairs",
            str(args.pairs), "--k", str(args.k), "--steps", str(args.steps), "--threads",
            str(args.threads)]

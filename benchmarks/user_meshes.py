@@ -37,11 +37,11 @@ from fmapjax import cli, evaluate, geodesics, mesh as M  # noqa: E402
 from fmapjax.data import datasets as D, synthetic  # noqa: E402
 
 root = common.data_root()
+CACHE = common.cache_dir()
 src, tgt = D.load_shape("FAUST_r", args.src, root), D.load_shape("FAUST_r", args.tgt, root)
 vts1 = D.load_vts("FAUST_r", args.src, src.n_vertices, root)
 vts2 = D.load_vts("FAUST_r", args.tgt, tgt.n_vertices, root)
-dist1 = np.zeros((src.n_vertices,) * 2, np.float32)
-dist1[np.unique(vts1)] = geodesics.distances(M.normalise(src), np.unique(vts1))
+dist1 = geodesics.source_rows(M.normalise(src), vts1)
 
 
 def variants():
@@ -75,7 +75,7 @@ with tempfile.TemporaryDirectory() as tmp:
         printed = io.StringIO()
         t = time.perf_counter()
         with contextlib.redirect_stdout(printed):
-            cli.main(["match", str(src_path), str(path), "--out", str(Path(tmp) / f"out{i}"),
+            cli.main(["--cache-dir", str(CACHE), "match", str(src_path), str(path), "--out", str(Path(tmp) / f"out{i}"),
                       "--method", args.method])
         wall = time.perf_counter() - t
         p2p = np.load(Path(tmp) / f"out{i}.npy")

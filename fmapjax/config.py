@@ -47,7 +47,7 @@ class PointNet2Config:
 class DataConfig:
     """dataset: a name under the data root (FAUST_r, SCAPE_a, SMAL_r, or any folder with
     off/ and optional corres/, train.txt, test.txt); split for training; k eigenpairs;
-    n_points sampled per shape per step; alignment: 'file' (experiments/alignments/NAME.json),
+    n_points sampled per shape per step; alignment: 'file' (the shipped fmapjax/data/alignments/NAME.json),
     a path to such a .json file (e.g. from `fmapjax align`; relative to the working folder),
     'none' (as stored), or 'random' (a seeded random rotation per shape: the ablation);
     net_area: the area shapes are scaled to before the network (0.5 ≈ a height-1 human,

@@ -64,7 +64,7 @@ def plot_transfer(path, mesh1, mesh2, p2p_21) -> None:
     """Write a PNG of a colour map on mesh1 (by position) carried to mesh2 by p2p_21 (n2,),
     0-based; both drawn with up (+y) vertical. A bare `Figure`, as `plot_curves`."""
     from matplotlib.figure import Figure
-    from mpl_toolkits import mplot3d  # noqa: F401  (registers the 3d projection)
+    import mpl_toolkits.mplot3d  # noqa: F401  (registers the 3d projection)
 
     v1 = mesh1.vertices
     colour = (v1 - v1.min(0)) / np.ptp(v1, axis=0)

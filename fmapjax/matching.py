@@ -135,7 +135,7 @@ def match(src, tgt, method: str = "auto", model=None, align_inputs: bool = True,
                                              "their nearest vertex on it")
     notes = tuple(n for n in (note_src, note_tgt) if n)
     for n in notes:
-        say(n)
+        say("  " + n)
     seconds = {}
     if method == "axiomatic":
         m = match_axiomatic(src, tgt, AxiomaticConfig(), refine=zoomout, cache_dir=cache_dir)

@@ -1,0 +1,106 @@
+"""How good is a point map, without ground truth: intrinsic scores and a chooser.
+
+Used where several candidate maps exist for one pair (the learned and the axiomatic map in
+`fmapjax.matching.match`) to keep the better one. Two failure modes, two scores:
+
+- `orientation_share`: the share of shape 2's area whose triangles the map sends onto
+  shape 1 with their orientation kept. A left–right flipped map (the symmetric flip that
+  spectral maps of humans and animals are prone to) is nearly an isometry, so no distance
+  criterion sees it, but it reverses orientation: its share is near 0, a right map's near 1.
+  Assumes both meshes are consistently oriented (as scans and the benchmarks are).
+- `geodesic_distortion`: the mean relative change of geodesic distances between sample
+  points under the map. A map right on part of the shape and wrong on the rest (legs
+  swapped, a limb sent to another) distorts distances between the parts.
+
+`choose` keeps the candidate of lowest distortion among those that keep orientation.
+Conventions: p2p_21 (n2,) 0-based, vertex of shape 1 for each vertex of shape 2.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from fmapjax.geodesics import distances
+from fmapjax.mesh import Mesh, face_areas
+
+
+def vertex_normals(mesh: Mesh) -> np.ndarray:
+    """(n, 3) area-weighted vertex normals (unnormalised: the sum of adjacent face normals ×
+    twice their area)."""
+    v, f = mesh.vertices, mesh.faces
+    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    out = np.zeros_like(v)
+    for c in range(3):
+        np.add.at(out, f[:, c], fn)
+    return out
+
+
+def orientation_share(p2p_21: np.ndarray, mesh1: Mesh, mesh2: Mesh) -> float:
+    """Share (by area of mesh2) of mesh2's triangles that p2p_21 maps onto mesh1 with their
+    orientation kept, among those it does not collapse: 1 for an orientation-preserving
+    map, 0 for a reflection. A mapped triangle keeps its orientation when its normal (from
+    the mapped corners, in mesh2's vertex order) points along mesh1's surface normal there."""
+    p2p_21 = np.asarray(p2p_21, dtype=np.int64)
+    corners = p2p_21[mesh2.faces]  # (m2, 3) vertices of mesh1
+    v = mesh1.vertices
+    normal = np.cross(v[corners[:, 1]] - v[corners[:, 0]], v[corners[:, 2]] - v[corners[:, 0]])
+    surface = vertex_normals(mesh1)[corners].sum(1)
+    sign = np.sign((normal * surface).sum(1))
+    area = face_areas(mesh2.vertices, mesh2.faces)
+    kept, reversed_ = area[sign > 0].sum(), area[sign < 0].sum()
+    return float(kept / max(kept + reversed_, 1e-300))
+
+
+def farthest_vertices(mesh: Mesh, count: int, start: int = 0) -> np.ndarray:
+    """(count,) vertex indices spread over the surface: farthest-point sampling in the
+    embedding, from vertex `start`."""
+    count = min(count, mesh.n_vertices)
+    x = mesh.vertices
+    idx = [start]
+    dist = np.full(len(x), np.inf)
+    for _ in range(count - 1):
+        dist = np.minimum(dist, ((x - x[idx[-1]]) ** 2).sum(1))
+        idx.append(int(dist.argmax()))
+    return np.array(idx)
+
+
+def geodesic_distortion(p2p_21: np.ndarray, mesh1: Mesh, mesh2: Mesh,
+                        samples: int = 100) -> float:
+    """Mean over pairs of `samples` spread points of mesh2 of |d2(a, b) − d1(p(a), p(b))|,
+    divided by the mean d2(a, b): 0 for an isometry, ~0.1–0.2 for a good map between two
+    poses of a body, more for a map that sends parts of it to other parts. Meshes at the
+    same scale (e.g. both unit area); Dijkstra geodesics from the samples only."""
+    p2p_21 = np.asarray(p2p_21, dtype=np.int64)
+    a = farthest_vertices(mesh2, samples)
+    d2 = distances(mesh2, a)[:, a]
+    d1 = distances(mesh1, p2p_21[a])[:, p2p_21[a]]
+    return float(np.abs(d2 - d1).mean() / max(d2.mean(), 1e-300))
+
+
+@dataclasses.dataclass(frozen=True)
+class Score:
+    """The chooser's reading of one candidate map."""
+
+    orientation: float
+    distortion: float
+
+    @property
+    def keeps_orientation(self) -> bool:
+        return self.orientation >= 0.5
+
+
+def score(p2p_21: np.ndarray, mesh1: Mesh, mesh2: Mesh, samples: int = 100) -> Score:
+    return Score(orientation_share(p2p_21, mesh1, mesh2),
+                 geodesic_distortion(p2p_21, mesh1, mesh2, samples))
+
+
+def choose(candidates: dict[str, np.ndarray], mesh1: Mesh, mesh2: Mesh,
+           samples: int = 100) -> tuple[str, dict[str, Score]]:
+    """(name of the chosen candidate, {name: Score}) for candidate maps p2p_21 between
+    mesh1 and mesh2: the lowest distortion among the candidates that keep orientation (all
+    candidates if none does). Ties go to the first named."""
+    scores = {name: score(p2p, mesh1, mesh2, samples) for name, p2p in candidates.items()}
+    pool = [n for n in candidates if scores[n].keeps_orientation] or list(candidates)
+    return min(pool, key=lambda n: scores[n].distortion), scores

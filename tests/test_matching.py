@@ -1,0 +1,92 @@
+"""The library matcher (`fmapjax.match`) is what `fmapjax match` runs: same maps, file rows."""
+import jax
+import numpy as np
+import pytest
+
+import fmapjax
+from fmapjax import cli, config as C, frames, model as Mdl
+from fmapjax.data import synthetic
+from fmapjax.errors import InputError
+from fmapjax.mesh import read_mesh, write_mesh
+from fmapjax.nets.pointnet2 import PointNet2
+
+TINY_NET = C.PointNet2Config(npoint=(64, 32, 16, 8), nsample=(8, 8, 8, 8),
+                             sa_mlp=((8, 8, 16), (16, 16, 32), (32, 32, 64), (64, 64, 64)),
+                             fp_mlp=((32, 32), (32, 32), (32, 16), (16, 16, 16)), out_dim=16)
+
+
+@pytest.fixture(scope="module")
+def limb_files(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("limbs")
+    paths = []
+    for i, (n, angle) in enumerate(((900, 0.0), (950, 35.0))):
+        path = folder / f"limb{i}.off"
+        write_mesh(path, synthetic.limb(n, angle=angle, seed=30 + i).mesh)
+        paths.append(path)
+    return paths
+
+
+@pytest.fixture(scope="module")
+def tiny_model(tmp_path_factory):
+    """An untrained network saved as a model folder: the whole learned path, quickly."""
+    cfg = C.ExperimentConfig(net=TINY_NET, data=C.DataConfig(k=10, n_points=300),
+                             eval=C.EvalConfig(orders=2, zoomout_k=20))
+    params = jax.jit(PointNet2(TINY_NET).init)(jax.random.PRNGKey(0), np.zeros((1, 300, 3), np.float32))
+    folder = tmp_path_factory.mktemp("model") / "tiny"
+    Mdl.save(Mdl.Model(params, cfg), folder, {"what": "untrained, for tests"})
+    return folder
+
+
+@pytest.mark.parametrize("method", ["axiomatic", "learned"])
+def test_library_match_equals_the_cli_on_generated_shapes(limb_files, tiny_model, tmp_path,
+                                                          method, capsys):
+    src, tgt = limb_files
+    cache = tmp_path / "cache"
+    extra = ["--checkpoint", str(tiny_model)] if method == "learned" else []
+    assert cli.main(["--cache-dir", str(cache), "match", str(src), str(tgt), "--out",
+                     str(tmp_path / "m"), "--method", method] + extra) == 0
+    printed = capsys.readouterr().out
+    model = Mdl.load(tiny_model) if method == "learned" else None
+    result = fmapjax.match(read_mesh(src), tgt, method=method, model=model, cache_dir=cache)
+    np.testing.assert_array_equal(result.p2p_21, np.load(tmp_path / "m.npy"))
+    assert result.method == method and result.p2p_21.shape == (read_mesh(tgt).n_vertices,)
+    assert result.p2p_21_refined is not None
+    assert result.C12.shape == ((30, 30) if method == "axiomatic" else (10, 10))
+    assert set(result.seconds) >= {"total"}
+    if method == "learned":
+        assert "TGT rotation (" in printed
+        assert result.alignment_tgt.method.startswith("learned:SRC")
+        # the learned path in the given frames only: no alignment step runs
+        plain = fmapjax.match(src, tgt, method="learned", model=model, align_inputs=False,
+                              cache_dir=cache)
+        assert plain.alignment_src is frames.IDENTITY and plain.alignment_tgt is frames.IDENTITY
+    else:
+        assert result.alignment_tgt is frames.IDENTITY
+
+
+def test_library_match_errors_name_the_argument(limb_files):
+    with pytest.raises(InputError, match="method='lerned'"):
+        fmapjax.match(*limb_files, method="lerned")
+    with pytest.raises(InputError, match="TGT: expected a Mesh or a mesh file path, got int"):
+        fmapjax.match(limb_files[0], 3, method="axiomatic")
+
+
+def test_library_match_equals_the_cli_on_two_faust_shapes(data_root, tmp_path, capsys):
+    # The shipped model, automatic alignment, ZoomOut: the default `fmapjax match`.
+    from fmapjax import evaluate, geodesics, mesh as M
+    from fmapjax.data import datasets
+
+    off = data_root / "FAUST_r" / "off"
+    src, tgt = off / "tr_reg_080.off", off / "tr_reg_081.off"
+    cache = tmp_path / "cache"
+    assert cli.main(["--cache-dir", str(cache), "match", str(src), str(tgt), "--out",
+                     str(tmp_path / "m")]) == 0
+    result = fmapjax.match(src, tgt, cache_dir=cache)
+    np.testing.assert_array_equal(result.p2p_21, np.load(tmp_path / "m.npy"))
+    assert result.method == "learned"
+    m1 = M.normalise(datasets.load_shape("FAUST_r", "tr_reg_080", data_root))
+    vts = [datasets.load_vts("FAUST_r", n, m1.n_vertices, data_root)
+           for n in ("tr_reg_080", "tr_reg_081")]
+    error = evaluate.geodesic_errors(result.p2p_21, vts[0], vts[1],
+                                     geodesics.source_rows(m1, vts[0]), 1.0).mean()
+    assert error < 3.0, error  # measured 1.23 (2026-12-16, RESULTS); a flipped map scores > 20
