@@ -129,16 +129,20 @@ def robust_kabsch(src: np.ndarray, dst: np.ndarray, keep: float = 0.5, iteration
 
 def reference_rotation(mesh: Mesh, reference: Mesh, reference_alignment: Alignment = IDENTITY,
                        name: str = "reference", cache_dir=None,
-                       resolve_facing: bool = True, config=None) -> Alignment:
+                       resolve_facing: bool = True, config=None,
+                       intrinsic: np.ndarray | None = None) -> Alignment:
     """Rotation putting `mesh` in the frame of `reference` (itself put in the common frame
     by `reference_alignment`), from an axiomatic point map between the two.
 
     resolve_facing: settle the facing sign with `toe_offset` (for humans; turn off for
     other classes). Confidence: the share of matched points within 10% of the shape's size
-    after the fit. `config`: the `AxiomaticConfig` of the map (default settings)."""
+    after the fit. `config`: the `AxiomaticConfig` of the map (default settings).
+    intrinsic: that map, (n,) vertex of `reference` for each vertex of `mesh`, if already
+    computed (`match_axiomatic(reference, mesh).best`: it does not depend on the frames)."""
     ref = apply(reference, reference_alignment)
-    match = match_axiomatic(ref, mesh, config or AxiomaticConfig(), cache_dir=cache_dir)
-    p2p = match.best  # mesh's vertex i ↔ ref's vertex p2p[i]
+    p2p = intrinsic
+    if p2p is None:  # mesh's vertex i ↔ ref's vertex p2p[i]
+        p2p = match_axiomatic(ref, mesh, config or AxiomaticConfig(), cache_dir=cache_dir).best
     R, inlier_share = robust_kabsch(mesh.vertices, ref.vertices[p2p])
     method = f"reference:{name}"
     if resolve_facing:
@@ -260,7 +264,8 @@ def map_disagreement(p2p_a: np.ndarray, p2p_b: np.ndarray, target_vertices: np.n
 def agreement_rotation(mesh: Mesh, alignment: Alignment,
                        references: list[tuple[str, Mesh, Alignment]], model: Model,
                        span: float = 90.0, step: float = 30.0, ratio: float = 1.25,
-                       zoomout_k: int = 60, cache_dir=None) -> tuple[Alignment, np.ndarray]:
+                       zoomout_k: int = 60, cache_dir=None,
+                       intrinsic: list[np.ndarray] | None = None) -> tuple[Alignment, np.ndarray]:
     """Check `alignment` (from `learned_consensus_rotation`, say) against the intrinsic maps,
     and turn it about up where they refute it.
 
@@ -280,14 +285,16 @@ def agreement_rotation(mesh: Mesh, alignment: Alignment,
     left–right flipped and can agree with an axiomatic map that is flipped too.
 
     Returns (alignment, (n_yaws, 2) array of yaw in degrees and mean disagreement); the
-    confidence is kept, or on a turn 1 − lowest / kept disagreement.
+    confidence is kept, or on a turn 1 − lowest / kept disagreement. intrinsic: the
+    axiomatic maps from `mesh` to each reference, if already computed.
     """
     if not (0 < step <= span):
         raise InputError(f"need 0 < step <= span, got step={step}, span={span}")
     refs = [model.prepare(name, ref, a, cache_dir, zoomout_k) for name, ref, a in references]
     A_refs = [model.projection(r) for r in refs]
     start = model.prepare("shape", mesh, alignment, cache_dir, zoomout_k)
-    intrinsic = [match_axiomatic(r.mesh, start.mesh, cache_dir=cache_dir).best for r in refs]
+    if intrinsic is None:
+        intrinsic = [match_axiomatic(r.mesh, start.mesh, cache_dir=cache_dir).best for r in refs]
     n = int(span // step)
     yaws = step * np.arange(-n, n + 1)  # yaws[n] = 0: the alignment as given
     curve = []
@@ -345,16 +352,22 @@ def consensus_rotation(mesh: Mesh, references: list[tuple[str, Mesh, Alignment]]
 
 def align_to(mesh: Mesh, reference: Mesh, reference_alignment: Alignment = IDENTITY,
              model: Model | None = None, name: str = "reference", flip_check: bool = False,
-             cache_dir=None) -> Alignment:
+             cache_dir=None, intrinsic: np.ndarray | None = None) -> Alignment:
     """The rotation putting `mesh` in the frame of `reference` (itself turned into the
     common frame by `reference_alignment`): `reference_rotation` (axiomatic map, robust
     fit), then, given a model, `learned_rotation` (whole-body fit on the learned map,
     `flip_check` as there) and `agreement_rotation` against the reference. What
-    `fmapjax match` runs for TGT (against SRC) and `fmapjax align` for each mesh."""
-    a = reference_rotation(mesh, reference, reference_alignment, name, cache_dir)
+    `fmapjax match` runs for TGT (against SRC) and `fmapjax align` for each mesh.
+    intrinsic: the axiomatic map from `mesh` to `reference`, if already computed (both
+    steps that need it take it from here)."""
+    if intrinsic is None:
+        intrinsic = match_axiomatic(apply(reference, reference_alignment), mesh,
+                                    cache_dir=cache_dir).best
+    a = reference_rotation(mesh, reference, reference_alignment, name, cache_dir,
+                           intrinsic=intrinsic)
     if model is None:
         return a
     a = learned_rotation(mesh, a, reference, reference_alignment, model, name,
                          flip_check=flip_check, cache_dir=cache_dir)
     return agreement_rotation(mesh, a, [(name, reference, reference_alignment)], model,
-                              cache_dir=cache_dir)[0]
+                              cache_dir=cache_dir, intrinsic=[intrinsic])[0]

@@ -199,25 +199,48 @@ def _eval(args) -> int:
     shapes = prepare.prepare(data, args.split, args.data_root, cache, _progress("preparing"))
     vts = {s.name: datasets.load_vts(dataset, s.name, s.mesh.n_vertices, args.data_root,
                                      s.mesh.kept) for s in shapes}
-    feats = {s.name: model.features(s) for s in _progress("features")(shapes)}
-    dists = {s.name: geodesics.distance_matrix(s.mesh, cache_dir=cache)
-             for s in _progress("geodesics")(shapes[:-1])}  # shape 1 of some pair
-    rows, all_before, all_after = [], [], []
     pairs = [(a, b) for i, a in enumerate(shapes) for b in shapes[i + 1:]]
+    if args.pairs:
+        pick = np.random.default_rng(args.seed).choice(len(pairs), min(args.pairs, len(pairs)),
+                                                       replace=False)
+        pairs = [pairs[i] for i in sorted(pick)]
+    used = sorted({s.name for pair in pairs for s in pair}, key=[s.name for s in shapes].index)
+    firsts = list({s1.name: s1 for s1, _ in pairs}.values())  # shape 1 of some pair
+    dists = {s.name: geodesics.distance_matrix(s.mesh, cache_dir=cache)
+             for s in _progress("geodesics")(firsts)}
+    if args.path == "files":
+        feats = {s.name: model.features(s)
+                 for s in _progress("features")([s for s in shapes if s.name in used])}
+
+        def pair_maps(s1, s2):
+            _, p2p, p2p_zo = model.match(s1, s2, feats=(feats[s1.name], feats[s2.name]))
+            return p2p, p2p_zo, {}
+    else:  # as `fmapjax match` runs: the meshes as stored, aligned per pair, chosen
+        from fmapjax import matching
+
+        raw = {name: datasets.load_shape(dataset, name, args.data_root) for name in used}
+
+        def pair_maps(s1, s2):
+            r = matching.match(raw[s1.name], raw[s2.name], model=model, cache_dir=cache)
+            return r.p2p_21_fitted, r.p2p_21_refined, {
+                "chosen": r.method, "seconds": round(r.seconds["total"], 2),
+                "rotation_tgt": r.alignment_tgt.method}
+    rows, all_before, all_after = [], [], []
     for s1, s2 in tqdm(pairs, desc="pairs", unit="pair"):
-        _, p2p, p2p_zo = model.match(s1, s2, feats=(feats[s1.name], feats[s2.name]))
+        p2p, p2p_zo, extra = pair_maps(s1, s2)
         dist1 = dists[s1.name]
         e0 = evaluate.geodesic_errors(p2p, vts[s1.name], vts[s2.name], dist1, 1.0)
         e1 = evaluate.geodesic_errors(p2p_zo, vts[s1.name], vts[s2.name], dist1, 1.0)
         all_before.append(e0)
         all_after.append(e1)
         rows.append({"shape1": s1.name, "shape2": s2.name, "error": float(e0.mean()),
-                     "error_zoomout": float(e1.mean())})
+                     "error_zoomout": float(e1.mean()), **extra})
     before = float(np.mean([r["error"] for r in rows]))
     after = float(np.mean([r["error_zoomout"] for r in rows]))
-    label = f"{cfg.data.dataset}→{dataset}"
+    label = f"{cfg.data.dataset}→{dataset}" + (" (fmapjax match)" if args.path == "match" else "")
     (out / "errors.json").write_text(json.dumps({"checkpoint": str(args.checkpoint),
                                                  "dataset": dataset, "split": args.split,
+                                                 "path": args.path,
                                                  "mean": before, "mean_zoomout": after,
                                                  "pairs": rows}, indent=1))
     (out / "table.md").write_text(
@@ -267,7 +290,10 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("tgt", help="target mesh: one output line per vertex")
     m.add_argument("--out", required=True, help="output prefix")
     m.add_argument("--method", default="auto", choices=["auto", "learned", "axiomatic"],
-                   help="auto: learned when a checkpoint is given or shipped, else axiomatic")
+                   help="auto (default): with a model (given or shipped), both the learned and "
+                        "the axiomatic map, keeping the better by an intrinsic score "
+                        "(orientation kept, geodesic distortion; fmapjax.quality); without "
+                        "one, axiomatic")
     m.add_argument("--checkpoint", default=None,
                    help="a run folder or pretrained folder (default: the shipped model)")
     m.add_argument("--zoomout", action=argparse.BooleanOptionalAction, default=True,
@@ -305,6 +331,14 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--dataset", default=None, help="default: the training dataset")
     e.add_argument("--split", default="test")
     e.add_argument("--out", default=None, help="default CHECKPOINT/eval_DATASET")
+    e.add_argument("--path", choices=["files", "match"], default="files",
+                   help="files: shapes in the frames of the alignment files, the model's maps "
+                        "(Table 1); match: each pair as `fmapjax match` runs it (the meshes "
+                        "as stored, aligned per pair, the better of the learned and the "
+                        "axiomatic map)")
+    e.add_argument("--pairs", type=int, default=0, metavar="N",
+                   help="score N seeded random pairs of the split instead of all")
+    e.add_argument("--seed", type=int, default=0, help="with --pairs: which pairs")
     data_args(e)
     e.set_defaults(run=_eval)
 

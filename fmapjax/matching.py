@@ -37,12 +37,14 @@ class MatchResult:
       row of SRC's file: the answer, refined if ZoomOut ran.
     p2p_21_fitted, p2p_21_refined: (n2,) on the meshes as matched (`mesh_src`, `mesh_tgt`),
       from the fitted map and after ZoomOut (None if skipped); C12 (k, k) the fitted map.
-    method: 'learned' or 'axiomatic'; alignment_src / alignment_tgt: the rotations into
+    method: 'learned' or 'axiomatic' (for 'auto': the one kept); alignment_src / alignment_tgt: the rotations into
       the common frame (`IDENTITY` for the axiomatic method, which needs none), each with
       its confidence and how it was found.
     mesh_src, mesh_tgt: the meshes as matched (one piece, turned into the common frame,
       unit area for the learned method).
     notes: what was done to the inputs (welds, pieces left out); seconds: time per stage.
+    scores: {candidate: `quality.Score`} where the 'auto' method chose between candidate
+      maps (empty otherwise); `method` then names the one kept.
     """
 
     p2p_21: np.ndarray
@@ -56,6 +58,7 @@ class MatchResult:
     mesh_tgt: Mesh
     notes: tuple
     seconds: dict
+    scores: dict = dataclasses.field(default_factory=dict)
 
 
 def _as_mesh(mesh_or_path, role: str) -> Mesh:
@@ -98,22 +101,13 @@ def resolve_model(model) -> Model:
 
 
 def choose_method(method: str, model) -> str:
-    """'learned' or 'axiomatic' for `method` ('auto': learned when a model is given or
-    shipped)."""
+    """`method` as it will run: 'auto' stays 'auto' when a model is given or shipped (both
+    maps, the better kept) and is 'axiomatic' otherwise."""
     if method not in METHODS:
         raise InputError(f"method={method!r}: use one of {', '.join(METHODS)}")
-    if method != "auto":
-        return method
-    return "learned" if model is not None or pretrained.available() else "axiomatic"
-
-
-def common_frames(src: Mesh, tgt: Mesh, model: Model, rotation_src: Alignment | None = None,
-           rotation_tgt: Alignment | None = None, cache_dir=None) -> tuple[Alignment, Alignment]:
-    """(SRC's, TGT's) rotations into the common frame, where not given: SRC's from its
-    principal axes and votes (`align.geometric_rotation`), TGT's by `align.align_to` SRC."""
-    a_src = rotation_src or align.geometric_rotation(src)
-    a_tgt = rotation_tgt or align.align_to(tgt, src, a_src, model, "SRC", cache_dir=cache_dir)
-    return a_src, a_tgt
+    if method == "auto" and model is None and not pretrained.available():
+        return "axiomatic"
+    return method
 
 
 def match(src, tgt, method: str = "auto", model=None, align_inputs: bool = True,
@@ -122,11 +116,15 @@ def match(src, tgt, method: str = "auto", model=None, align_inputs: bool = True,
     """Match TGT to SRC; see the module docstring and `MatchResult`.
 
     src, tgt: `Mesh`es in their files' rows (as `read_mesh` gives) or mesh file paths.
-    method: 'auto', 'learned' or 'axiomatic'. model: a `Model`, a run or saved-model folder,
-    or None (the shipped model). align_inputs: False trusts the given frames (learned
-    method); rotation_src / rotation_tgt set a frame by hand. zoomout: refine (default).
-    cache_dir: where spectra are cached (None: nowhere). log: called with progress lines.
+    method: 'auto' (with a model: both the learned and the axiomatic map, the better kept
+    by `quality.choose`, which needs no ground truth; without one: axiomatic), 'learned' or
+    'axiomatic'. model: a `Model`, a run or saved-model folder, or None (the shipped
+    model). align_inputs: False trusts the given frames (learned method); rotation_src /
+    rotation_tgt set a frame by hand. zoomout: refine (default). cache_dir: where spectra
+    are cached (None: nowhere). log: called with progress lines.
     """
+    from fmapjax import quality
+
     say = log or (lambda line: None)
     method = choose_method(method, model)
     t0 = time.perf_counter()
@@ -136,11 +134,15 @@ def match(src, tgt, method: str = "auto", model=None, align_inputs: bool = True,
     notes = tuple(n for n in (note_src, note_tgt) if n)
     for n in notes:
         say("  " + n)
-    seconds = {}
+    seconds, scores = {}, {}
+    axiomatic = None
+    if method in ("auto", "axiomatic") or (align_inputs and rotation_tgt is None):
+        t1 = time.perf_counter()
+        axiomatic = match_axiomatic(src, tgt, AxiomaticConfig(), refine=zoomout,
+                                    cache_dir=cache_dir)
+        seconds["axiomatic"] = time.perf_counter() - t1
     if method == "axiomatic":
-        m = match_axiomatic(src, tgt, AxiomaticConfig(), refine=zoomout, cache_dir=cache_dir)
-        seconds = dict(m.seconds)
-        fitted, refined, C12 = m.p2p_21, m.p2p_21_zo, m.C12
+        fitted, refined, C12 = axiomatic.p2p_21, axiomatic.p2p_21_zo, axiomatic.C12
         a_src = a_tgt = IDENTITY
         shown_src, shown_tgt = src, tgt
     else:
@@ -150,7 +152,10 @@ def match(src, tgt, method: str = "auto", model=None, align_inputs: bool = True,
             f"for the spectrum, area {cfg.data.net_area} for the network, as in training)")
         t1 = time.perf_counter()
         if align_inputs:
-            a_src, a_tgt = common_frames(src, tgt, model, rotation_src, rotation_tgt, cache_dir)
+            a_src = rotation_src or align.geometric_rotation(src)
+            a_tgt = rotation_tgt or align.align_to(tgt, src, a_src, model, "SRC",
+                                                   cache_dir=cache_dir,
+                                                   intrinsic=axiomatic.best)
         else:
             a_src, a_tgt = rotation_src or IDENTITY, rotation_tgt or IDENTITY
         for role, a in (("SRC", a_src), ("TGT", a_tgt)):
@@ -168,10 +173,22 @@ def match(src, tgt, method: str = "auto", model=None, align_inputs: bool = True,
         C12, fitted, refined = model.match(s1, s2, refine=zoomout, feats=feats)
         seconds["fmap"] = time.perf_counter() - t1
         shown_src, shown_tgt = s1.mesh, s2.mesh
+        if method == "auto":
+            t1 = time.perf_counter()
+            learned = fitted if refined is None else refined
+            chosen, scores = quality.choose({"learned": learned, "axiomatic": axiomatic.best},
+                                            s1.mesh, s2.mesh)
+            seconds["choose"] = time.perf_counter() - t1
+            say("  " + "; ".join(f"{n}: orientation kept {sc.orientation:.2f}, distortion "
+                                 f"{sc.distortion:.3f}" for n, sc in scores.items())
+                + f" -> {chosen}")
+            method = chosen
+            if chosen == "axiomatic":
+                fitted, refined, C12 = axiomatic.p2p_21, axiomatic.p2p_21_zo, axiomatic.C12
     best = fitted if refined is None else refined
     seconds["total"] = time.perf_counter() - t0
     return MatchResult(to_file_indices(best, src, tgt), fitted, refined, np.asarray(C12),
-                       method, a_src, a_tgt, shown_src, shown_tgt, notes, seconds)
+                       method, a_src, a_tgt, shown_src, shown_tgt, notes, seconds, scores)
 
 
 def align_meshes(meshes, reference, model=None, learned: bool = False,

@@ -20,6 +20,13 @@ def cache_dir(tmp_path):
 
 
 @pytest.fixture(scope="session")
+def shared_cache(tmp_path_factory):
+    """One spectrum and geodesic cache for the tests on the benchmark data: entries are
+    keyed by the mesh's content, so tests that decompose the same shapes share them."""
+    return tmp_path_factory.mktemp("shared_cache")
+
+
+@pytest.fixture(scope="session")
 def limb_pair():
     from fmapjax.data import synthetic
 

@@ -71,14 +71,14 @@ def test_library_match_errors_name_the_argument(limb_files):
         fmapjax.match(limb_files[0], 3, method="axiomatic")
 
 
-def test_library_match_equals_the_cli_on_two_faust_shapes(data_root, tmp_path, capsys):
+def test_library_match_equals_the_cli_on_two_faust_shapes(data_root, tmp_path, shared_cache):
     # The shipped model, automatic alignment, ZoomOut: the default `fmapjax match`.
     from fmapjax import evaluate, geodesics, mesh as M
     from fmapjax.data import datasets
 
     off = data_root / "FAUST_r" / "off"
     src, tgt = off / "tr_reg_080.off", off / "tr_reg_081.off"
-    cache = tmp_path / "cache"
+    cache = shared_cache
     assert cli.main(["--cache-dir", str(cache), "match", str(src), str(tgt), "--out",
                      str(tmp_path / "m")]) == 0
     result = fmapjax.match(src, tgt, cache_dir=cache)

@@ -30,7 +30,7 @@ def test_every_shape_loads_preprocesses_and_has_valid_ground_truth(data_root, na
         assert abs(spec.evals[0]) < 1e-6 and 2.0 < spec.evals[1] < 10.0, (f, spec.evals[:2])
 
 
-def test_shipped_model_matches_two_faust_test_shapes(data_root, tmp_path):
+def test_shipped_model_matches_two_faust_test_shapes(data_root, shared_cache):
     # The default model of `fmapjax match` on two FAUST_r test shapes it never saw (both
     # stored in the common frame).
     from fmapjax import evaluate, frames, geodesics, pretrained
@@ -40,10 +40,10 @@ def test_shipped_model_matches_two_faust_test_shapes(data_root, tmp_path):
     shapes, vts = [], []
     for name in ("tr_reg_080", "tr_reg_081"):
         mesh = datasets.load_shape("FAUST_r", name, data_root)
-        shapes.append(model.prepare(name, mesh, frames.IDENTITY, tmp_path))
+        shapes.append(model.prepare(name, mesh, frames.IDENTITY, shared_cache))
         vts.append(datasets.load_vts("FAUST_r", name, mesh.n_vertices, data_root))
     _, p2p, _ = model.match(shapes[0], shapes[1], refine=False)
-    dist = geodesics.distance_matrix(shapes[0].mesh, cache_dir=tmp_path)
+    dist = geodesics.distance_matrix(shapes[0].mesh, cache_dir=shared_cache)
     error = evaluate.geodesic_errors(p2p, vts[0], vts[1], dist, 1.0).mean()
     # measured 2.86 (2026-12-12); the k = 30 ground-truth floor is ~2.7, a flipped or
     # scrambled map scores over 10
@@ -74,7 +74,7 @@ def test_shipped_faust_alignments_face_like_tr_reg_000(data_root):
     assert errors[worst] < 30.0, (worst, errors[worst])
 
 
-def test_learned_rotation_fixes_a_twisted_pose(data_root, tmp_path):
+def test_learned_rotation_fixes_a_twisted_pose(data_root, shared_cache):
     # tr_reg_098 (pose 8, a test shape) is twisted: the axiomatic fit, good on the torso,
     # leaves it ~38° off the whole-body frame; the learned map's whole-body fit does not.
     from fmapjax import align, frames, pretrained
@@ -83,16 +83,16 @@ def test_learned_rotation_fixes_a_twisted_pose(data_root, tmp_path):
     ref = datasets.load_shape("FAUST_r", "tr_reg_000", data_root)
     ref_vts = datasets.load_vts("FAUST_r", "tr_reg_000", ref.n_vertices, data_root)
     mesh = datasets.load_shape("FAUST_r", "tr_reg_098", data_root)
-    start = align.reference_rotation(mesh, ref, cache_dir=tmp_path)
+    start = align.reference_rotation(mesh, ref, cache_dir=shared_cache)
     assert _facing_error(data_root, "tr_reg_098", start, ref, ref_vts) > 30.0
     model = pretrained.load()
-    refined = align.learned_rotation(mesh, start, ref, align.IDENTITY, model, cache_dir=tmp_path)
+    refined = align.learned_rotation(mesh, start, ref, align.IDENTITY, model, cache_dir=shared_cache)
     assert refined.method.startswith("learned:")
     assert _facing_error(data_root, "tr_reg_098", refined, ref, ref_vts) < 10.0  # measured 2.8
     # a further yaw of 40° is undone, and the half-turn check keeps the right facing
     yaw = align.Alignment(M.rotation_matrix("y", 40.0) @ refined.rotation, 0.0, "test")
     again = align.learned_rotation(mesh, yaw, ref, align.IDENTITY, model, flip_check=True,
-                                   cache_dir=tmp_path)
+                                   cache_dir=shared_cache)
     assert align.rotation_angle(again.rotation @ refined.rotation.T) < 5.0
 
 
@@ -127,13 +127,13 @@ def test_shrec16_partial_names_split_and_ground_truth(data_root):
         datasets.load_shrec16("cuts_zebra_shape_1", root=data_root)
 
 
-def test_align_cli_learned_refines_a_twisted_pose(data_root, tmp_path, capsys):
+def test_align_cli_learned_refines_a_twisted_pose(data_root, tmp_path, shared_cache, capsys):
     from fmapjax import align, frames, cli
     from fmapjax.data import datasets
 
     off = data_root / "FAUST_r" / "off"
     out = tmp_path / "al.json"
-    assert cli.main(["--cache-dir", str(tmp_path), "align", str(off / "tr_reg_098.off"),
+    assert cli.main(["--cache-dir", str(shared_cache), "align", str(off / "tr_reg_098.off"),
                      "--reference", str(off / "tr_reg_000.off"), "--learned", "--out",
                      str(out)]) == 0
     a = frames.load_alignments(out)["tr_reg_098"]
@@ -143,7 +143,7 @@ def test_align_cli_learned_refines_a_twisted_pose(data_root, tmp_path, capsys):
     assert _facing_error(data_root, "tr_reg_098", a, ref, ref_vts) < 10.0
 
 
-def test_learned_consensus_unflips_a_bent_over_scape_pose(data_root, tmp_path):
+def test_learned_consensus_unflips_a_bent_over_scape_pose(data_root, shared_cache):
     # SCAPE_a mesh055 bends far forward: the axiomatic chain left it turned 176°, and the
     # learned pass against one reference kept it there. Scoring each partner's estimate and
     # its half turn by the energy against all five partners does not.
@@ -154,7 +154,7 @@ def test_learned_consensus_unflips_a_bent_over_scape_pose(data_root, tmp_path):
     mesh = datasets.load_shape("SCAPE_a", "mesh055", data_root)
     refs = [(n, datasets.load_shape("SCAPE_a", n, data_root), table[n])
             for n in ("mesh061", "mesh064", "mesh063", "mesh053", "mesh071")]
-    a = align.learned_consensus_rotation(mesh, refs, pretrained.load(), cache_dir=tmp_path)
+    a = align.learned_consensus_rotation(mesh, refs, pretrained.load(), cache_dir=shared_cache)
     assert a.method.startswith("learned-consensus:")
     ref = align.apply(datasets.load_shape("SCAPE_a", "mesh052", data_root), table["mesh052"])
     ref_vts = datasets.load_vts("SCAPE_a", "mesh052", ref.n_vertices, data_root)
@@ -163,7 +163,7 @@ def test_learned_consensus_unflips_a_bent_over_scape_pose(data_root, tmp_path):
     assert align.rotation_angle(R) < 30.0
 
 
-def test_aligned_scape_and_faust_agree_on_up_and_forward(data_root, tmp_path):
+def test_aligned_scape_and_faust_agree_on_up_and_forward(data_root, shared_cache):
     # From the meshes alone (no ground truth: there is none between the two datasets): the
     # first three SCAPE_a test shapes, as their file aligns them, mapped to FAUST_r's
     # tr_reg_000 as its file aligns it with the shipped model, and refitted rigidly on that
@@ -180,13 +180,13 @@ def test_aligned_scape_and_faust_agree_on_up_and_forward(data_root, tmp_path):
     model = pretrained.load()
     for name in datasets.shape_names("SCAPE_a", "test", data_root)[:3]:
         a = align.learned_rotation(datasets.load_shape("SCAPE_a", name, data_root), scape[name],
-                                   ref, faust["tr_reg_000"], model, cache_dir=tmp_path)
+                                   ref, faust["tr_reg_000"], model, cache_dir=shared_cache)
         R = a.rotation @ scape[name].rotation.T  # what the map to FAUST_r would still turn
         up, forward = (float(np.degrees(np.arccos(np.clip(R[i, i], -1, 1)))) for i in (1, 2))
         assert up < 25.0 and forward < 30.0, (name, up, forward)  # measured: up ≤ 15.5°, whole turn ≤ 17.1°
 
 
-def test_agreement_check_turns_a_twisted_scape_pose_and_keeps_a_right_one(data_root, tmp_path):
+def test_agreement_check_turns_a_twisted_scape_pose_and_keeps_a_right_one(data_root, shared_cache):
     # SCAPE_a mesh059 stands twisted: the learned consensus fitted it in the frame of its
     # torso, 74.6° from the whole-body ground truth, where the learned map to mesh052 sends
     # each leg to the other. Its learned maps disagree with the intrinsic ones there about
@@ -210,7 +210,7 @@ def test_agreement_check_turns_a_twisted_scape_pose_and_keeps_a_right_one(data_r
     for name, rotation in before.items():
         mesh = datasets.load_shape("SCAPE_a", name, data_root)
         entry = align.Alignment(np.array(rotation), 0.03, "learned-consensus")
-        a, table_ = align.agreement_rotation(mesh, entry, refs, model, cache_dir=tmp_path)
+        a, table_ = align.agreement_rotation(mesh, entry, refs, model, cache_dir=shared_cache)
         vts = datasets.load_vts("SCAPE_a", name, mesh.n_vertices, data_root)
         error = align.rotation_angle(align.kabsch(align.apply(mesh, a).vertices[vts],
                                                   ref.vertices[ref_vts]))

@@ -1,0 +1,36 @@
+"""Intrinsic scores of point maps and the chooser between candidate maps."""
+import numpy as np
+from scipy.spatial import cKDTree
+
+from fmapjax import mesh as M, quality
+from fmapjax.data import synthetic
+
+
+def test_a_left_right_flip_is_an_isometry_that_reverses_orientation_and_is_not_chosen():
+    # A sphere and its mirror map x -> -x: both the identity and the mirror are isometries,
+    # so distortion cannot tell them apart; orientation does, and the chooser keeps the
+    # identity even when the flipped candidate is named first (ties go to the first).
+    s = M.normalise(synthetic.sphere(1500, seed=4).mesh)
+    same = np.arange(s.n_vertices)
+    mirror = cKDTree(s.vertices).query(s.vertices * [-1.0, 1.0, 1.0])[1]
+    assert quality.orientation_share(same, s, s) == 1.0
+    assert quality.orientation_share(mirror, s, s) < 0.05
+    d_same, d_mirror = (quality.geodesic_distortion(p, s, s) for p in (same, mirror))
+    assert d_same == 0.0 and d_mirror < 0.05
+    chosen, scores = quality.choose({"flipped": mirror, "right": same}, s, s)
+    assert chosen == "right" and not scores["flipped"].keeps_orientation
+
+
+def test_distortion_sees_a_map_that_is_right_on_one_part_only(limb_pair):
+    s1, s2, gt = limb_pair
+    m1, m2 = M.normalise(s1.mesh), M.normalise(s2.mesh)
+    good = quality.geodesic_distortion(gt, m1, m2)
+    half = gt.copy()
+    lower = m2.vertices[:, 1] < np.median(m2.vertices[:, 1])
+    half[lower] = gt[lower][::-1]  # the lower half of the limb scrambled among itself
+    bad = quality.geodesic_distortion(half, m1, m2)
+    # measured 0.073 (two triangulations' Dijkstra metrics differ) and 0.261
+    assert good < 0.1 and bad > 3 * good, (good, bad)
+    assert quality.orientation_share(gt, m1, m2) > 0.95  # the true map keeps orientation
+    chosen, _ = quality.choose({"half": half, "true": gt}, m1, m2)
+    assert chosen == "true"
