@@ -222,9 +222,13 @@ def _eval(args) -> int:
 
         def pair_maps(s1, s2):
             r = matching.match(raw[s1.name], raw[s2.name], model=model, cache_dir=cache)
-            return r.p2p_21_fitted, r.p2p_21_refined, {
-                "chosen": r.method, "seconds": round(r.seconds["total"], 2),
-                "rotation_tgt": r.alignment_tgt.method}
+            extra = {"chosen": r.method, "seconds": round(r.seconds["total"], 2),
+                     "rotation_tgt": r.alignment_tgt.method}
+            for name, p2p in r.candidates.items():  # each candidate's own error, to judge the choice
+                extra[f"error_zoomout_{name}"] = float(evaluate.geodesic_errors(
+                    p2p, vts[s1.name], vts[s2.name], dists[s1.name], 1.0).mean())
+                extra[f"score_{name}"] = dataclasses.asdict(r.scores[name])
+            return r.p2p_21_fitted, r.p2p_21_refined, extra
     rows, all_before, all_after = [], [], []
     for s1, s2 in tqdm(pairs, desc="pairs", unit="pair"):
         p2p, p2p_zo, extra = pair_maps(s1, s2)

@@ -44,7 +44,8 @@ class MatchResult:
       unit area for the learned method).
     notes: what was done to the inputs (welds, pieces left out); seconds: time per stage.
     scores: {candidate: `quality.Score`} where the 'auto' method chose between candidate
-      maps (empty otherwise); `method` then names the one kept.
+      maps (empty otherwise); `method` then names the one kept. candidates: {candidate:
+      its map (n2,) on the meshes as matched, refined if ZoomOut ran}, the same keys.
     """
 
     p2p_21: np.ndarray
@@ -59,6 +60,7 @@ class MatchResult:
     notes: tuple
     seconds: dict
     scores: dict = dataclasses.field(default_factory=dict)
+    candidates: dict = dataclasses.field(default_factory=dict)
 
 
 def _as_mesh(mesh_or_path, role: str) -> Mesh:
@@ -134,7 +136,7 @@ def match(src, tgt, method: str = "auto", model=None, align_inputs: bool = True,
     notes = tuple(n for n in (note_src, note_tgt) if n)
     for n in notes:
         say("  " + n)
-    seconds, scores = {}, {}
+    seconds, scores, candidates = {}, {}, {}
     axiomatic = None
     if method in ("auto", "axiomatic") or (align_inputs and rotation_tgt is None):
         t1 = time.perf_counter()
@@ -175,9 +177,9 @@ def match(src, tgt, method: str = "auto", model=None, align_inputs: bool = True,
         shown_src, shown_tgt = s1.mesh, s2.mesh
         if method == "auto":
             t1 = time.perf_counter()
-            learned = fitted if refined is None else refined
-            chosen, scores = quality.choose({"learned": learned, "axiomatic": axiomatic.best},
-                                            s1.mesh, s2.mesh)
+            candidates = {"learned": fitted if refined is None else refined,
+                          "axiomatic": axiomatic.best}
+            chosen, scores = quality.choose(candidates, s1.mesh, s2.mesh)
             seconds["choose"] = time.perf_counter() - t1
             say("  " + "; ".join(f"{n}: orientation kept {sc.orientation:.2f}, distortion "
                                  f"{sc.distortion:.3f}" for n, sc in scores.items())
@@ -188,7 +190,8 @@ def match(src, tgt, method: str = "auto", model=None, align_inputs: bool = True,
     best = fitted if refined is None else refined
     seconds["total"] = time.perf_counter() - t0
     return MatchResult(to_file_indices(best, src, tgt), fitted, refined, np.asarray(C12),
-                       method, a_src, a_tgt, shown_src, shown_tgt, notes, seconds, scores)
+                       method, a_src, a_tgt, shown_src, shown_tgt, notes, seconds, scores,
+                       candidates)
 
 
 def align_meshes(meshes, reference, model=None, learned: bool = False,

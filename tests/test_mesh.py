@@ -119,3 +119,25 @@ def test_normalisation_and_rotation():
     Q = M.random_rotation(np.random.default_rng(1))
     np.testing.assert_allclose(Q @ Q.T, np.eye(3), atol=1e-12)
     assert np.linalg.det(Q) == pytest.approx(1.0)
+
+
+def test_atomic_writes_leave_an_ordinary_file_and_nothing_behind_on_failure(tmp_path):
+    import os
+
+    from fmapjax.files import atomic_write, atomic_write_text
+
+    path = tmp_path / "sub" / "out.txt"
+    atomic_write_text(path, "one")
+    atomic_write_text(path, "two")
+    assert path.read_text() == "two"
+    mask = os.umask(0)
+    os.umask(mask)
+    assert path.stat().st_mode & 0o777 == 0o666 & ~mask  # as open() would make it
+
+    def fail(f):
+        f.write(b"half")
+        raise RuntimeError("killed")
+
+    with pytest.raises(RuntimeError):
+        atomic_write(path, fail)
+    assert path.read_text() == "two" and sorted(p.name for p in path.parent.iterdir()) == ["out.txt"]
