@@ -191,6 +191,11 @@ def _eval(args) -> int:
     if args.out is None and M.is_saved(args.checkpoint):
         raise InputError(f"{args.checkpoint}: a saved model folder; give --out for the results")
     model = M.load(args.checkpoint)
+    if args.set:  # e.g. --set eval.alpha=3: inference settings other than the model's own
+        from fmapjax import config as C
+
+        model = dataclasses.replace(model, config=C.from_dict(
+            C.apply_overrides(C.to_dict(model.config), args.set), "--set"))
     cfg = model.config
     dataset = args.dataset or cfg.data.dataset
     out = _writable_folder(Path(args.out or Path(args.checkpoint) / f"eval_{dataset}"), "--out")

@@ -85,11 +85,15 @@ class OptimConfig:
 
 @dataclasses.dataclass(frozen=True)
 class EvalConfig:
-    """Inference settings for evaluation and matching: features averaged over `orders`
-    random vertex orders (`pipeline.learned_features`); the fmap solved with penalty `mask`
+    """Inference settings for evaluation and matching: the network's input, `points`:
+    'vertices' (every vertex, features averaged over `orders` random vertex orders,
+    `nets.pointnet2.learned_features`) or 'surface' (`surface_points` points drawn by area,
+    `orders` draws, `nets.pointnet2.surface_features`); the fmap solved with penalty `mask`
     ('resolvent', 'laplacian' or 'none' = the training lstsq) of relative weight `alpha`
     (`pipeline.match_features`); ZoomOut from k to `zoomout_k` in steps of `zoomout_step`."""
 
+    points: str = "vertices"
+    surface_points: int = 3000
     orders: int = 4
     mask: str = "resolvent"
     alpha: float = 1.0

@@ -69,6 +69,20 @@ def area(mesh: Mesh) -> float:
     return float(face_areas(mesh.vertices, mesh.faces).sum())
 
 
+def sample_surface(vertices: np.ndarray, faces: np.ndarray, count: int,
+                   rng: np.random.Generator) -> np.ndarray:
+    """(count, 3) points drawn uniformly by area on the triangles (vertices (n, 3), faces
+    (m, 3)): a face by its area, then a uniform point in it. The same points for the same
+    surface however finely it is triangulated, in distribution."""
+    fa = face_areas(vertices, faces)
+    face = rng.choice(len(faces), count, p=fa / fa.sum())
+    u, v = rng.random(count), rng.random(count)
+    flip = u + v > 1  # fold the unit square onto the triangle
+    u, v = np.where(flip, 1 - u, u), np.where(flip, 1 - v, v)
+    a, b, c = (vertices[faces[face, i]] for i in range(3))
+    return a + u[:, None] * (b - a) + v[:, None] * (c - a)
+
+
 def edges(faces: np.ndarray) -> np.ndarray:
     """(3m, 2) directed half-edges (i, j) of every face, in face order."""
     return np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]], axis=0)

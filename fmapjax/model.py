@@ -47,10 +47,17 @@ class Model:
         return prepare_shape(name, mesh, alignment, data, cache_dir)
 
     def features(self, shape: Shape):
-        """(n, d) per-vertex features, averaged over `config.eval.orders` point orders."""
-        from fmapjax.nets.pointnet2 import learned_features
+        """(n, d) per-vertex features as `config.eval` says: from every vertex, averaged over
+        `orders` point orders, or from points drawn on the surface."""
+        from fmapjax.nets.pointnet2 import learned_features, surface_features
 
-        return learned_features(self.config.net, self.params, shape.xyz, self.config.eval.orders)
+        options = self.config.eval
+        if options.points == "vertices":
+            return learned_features(self.config.net, self.params, shape.xyz, options.orders)
+        if options.points == "surface":
+            return surface_features(self.config.net, self.params, shape.xyz, shape.mesh.faces,
+                                    options.surface_points, options.orders)
+        raise InputError(f"eval.points={options.points!r}: use 'vertices' or 'surface'")
 
     def projection(self, shape: Shape):
         """(k, d) sampled spectral projection of the features (`pipeline.sampled_projection`):

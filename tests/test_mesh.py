@@ -141,3 +141,15 @@ def test_atomic_writes_leave_an_ordinary_file_and_nothing_behind_on_failure(tmp_
     with pytest.raises(RuntimeError):
         atomic_write(path, fail)
     assert path.read_text() == "two" and sorted(p.name for p in path.parent.iterdir()) == ["out.txt"]
+
+
+def test_surface_samples_lie_on_the_triangles_in_proportion_to_their_areas():
+    v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [10, 0, 0], [13, 0, 0], [10, 3, 0.0]])
+    f = np.array([[0, 1, 2], [3, 4, 5]])  # areas 0.5 and 4.5
+    x = M.sample_surface(v, f, 20000, np.random.default_rng(0))
+    small = x[:, 0] < 5
+    assert abs(small.mean() - 0.1) < 0.01
+    assert np.allclose(x[:, 2], 0) and (x[small].sum(1) <= 1 + 1e-12).all()  # inside
+    big = x[~small] - [10, 0, 0]
+    assert (big >= -1e-12).all() and (big[:, :2].sum(1) <= 3 + 1e-12).all()
+    np.testing.assert_allclose(x[small][:, :2].mean(0), [1 / 3, 1 / 3], atol=0.02)  # uniform

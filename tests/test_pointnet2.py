@@ -303,6 +303,26 @@ def test_inference_features_follow_the_input_order_and_do_not_depend_on_it(limb_
         P.learned_features(SMALL, params, xyz, orders=0)
 
 
+def test_surface_features_see_the_surface_rather_than_the_vertex_list():
+    # One limb triangulated twice: near-uniformly, and 8x denser on one side than the other
+    # (as an anisotropic remeshing). The untrained network's features at corresponding
+    # points differ less when it sees points drawn by area than when it sees the vertices
+    # (measured 0.39 against 0.57, 1000 points, 4 draws; 2026-12-17).
+    from fmapjax.data import synthetic
+
+    a, b = synthetic.limb(1500, seed=1), synthetic.limb(1500, seed=2, density=8.0)
+    gt = synthetic.ground_truth_p2p(a, b)
+    params = jax.jit(P.PointNet2(SMALL).init)(jax.random.PRNGKey(0), jnp.zeros((1, 512, 3)))
+    by_vertex = [np.asarray(P.learned_features(SMALL, params, s.mesh.vertices, 4))
+                 for s in (a, b)]
+    by_area = [np.asarray(P.surface_features(SMALL, params, s.mesh.vertices, s.mesh.faces,
+                                             1000, 4)) for s in (a, b)]
+    assert by_area[1].shape == (b.mesh.n_vertices, SMALL.out_dim)
+    vertex_gap = _varying_gap(by_vertex[1], by_vertex[0][gt])
+    area_gap = _varying_gap(by_area[1], by_area[0][gt])
+    assert area_gap < 0.8 * vertex_gap, (area_gap, vertex_gap)
+
+
 def test_regularised_inference_solve_beats_lstsq(limb_pair):
     # Untrained features are nearly constant (a small varying part), so plain lstsq maps are
     # poor; the resolvent penalty of `match_features`'s default keeps C near-diagonal.

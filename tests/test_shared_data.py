@@ -53,7 +53,7 @@ def test_shipped_model_matches_two_faust_test_shapes(data_root, shared_cache):
 def _facing_error(data_root, name, alignment, ref_mesh, ref_vts):
     """Angle (degrees) between an aligned FAUST_r shape and the aligned reference, by Kabsch
     on ground-truth correspondences (the test's measurement; alignment never sees them)."""
-    from fmapjax import align, frames
+    from fmapjax import align
     from fmapjax.data import datasets
 
     mesh = align.apply(datasets.load_shape("FAUST_r", name, data_root), alignment)
@@ -77,7 +77,7 @@ def test_shipped_faust_alignments_face_like_tr_reg_000(data_root):
 def test_learned_rotation_fixes_a_twisted_pose(data_root, shared_cache):
     # tr_reg_098 (pose 8, a test shape) is twisted: the axiomatic fit, good on the torso,
     # leaves it ~38° off the whole-body frame; the learned map's whole-body fit does not.
-    from fmapjax import align, frames, pretrained
+    from fmapjax import align, pretrained
     from fmapjax.data import datasets
 
     ref = datasets.load_shape("FAUST_r", "tr_reg_000", data_root)
@@ -128,7 +128,7 @@ def test_shrec16_partial_names_split_and_ground_truth(data_root):
 
 
 def test_align_cli_learned_refines_a_twisted_pose(data_root, tmp_path, shared_cache, capsys):
-    from fmapjax import align, frames, cli
+    from fmapjax import cli, frames
     from fmapjax.data import datasets
 
     off = data_root / "FAUST_r" / "off"

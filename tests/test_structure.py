@@ -93,3 +93,17 @@ def test_light_modules_do_not_load_jax_and_closed_form_does_not_load_jaxopt():
     closed = loaded_after("import fmapjax, fmapjax.matching, fmapjax.fmap, fmapjax.losses, "
                           "fmapjax.train")
     assert "jax" in closed and "jaxopt" not in closed
+
+
+def test_alignment_files_ship_as_package_data():
+    # A non-editable install must train and evaluate with them: inside the package, and
+    # named in the package data.
+    import tomllib
+
+    from fmapjax.data import prepare
+
+    for dataset in ("FAUST_r", "SCAPE_a", "SMAL_r"):
+        path = prepare.alignment_file(dataset)
+        assert path.is_file() and PACKAGE in path.parents, path
+    project = tomllib.loads((PACKAGE.parent / "pyproject.toml").read_text())
+    assert "alignments/*.json" in project["tool"]["setuptools"]["package-data"]["fmapjax.data"]

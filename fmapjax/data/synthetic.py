@@ -91,12 +91,24 @@ def bend(x: np.ndarray, angle: float, width: float = 0.08) -> np.ndarray:
     return np.stack([c * px - s * py, s * px + c * py + _JOINT_Y, x[:, 2]], 1)
 
 
-def limb(n: int = 2000, angle: float = 0.0, seed: int = 0) -> Generated:
-    """The limb with `n` vertices, bent by `angle` degrees at its joint."""
-    p = sphere_points(n, np.random.default_rng(seed))
+def anisotropic_sphere_points(n: int, density: float, rng: np.random.Generator) -> np.ndarray:
+    """(about n, 3) points on the unit sphere whose density grows smoothly from the −x side
+    to the +x side, where it is `density` times higher (1: `sphere_points`)."""
+    if density == 1.0:
+        return sphere_points(n, rng)
+    p = sphere_points(int(n * 2 * density / (1 + density)), rng)
+    keep = rng.random(len(p)) < (1 + (density - 1) * (p[:, 0] + 1) / 2) / density
+    return p[keep]
+
+
+def limb(n: int = 2000, angle: float = 0.0, seed: int = 0, density: float = 1.0) -> Generated:
+    """The limb with about `n` vertices, bent by `angle` degrees at its joint; `density`:
+    how many times denser its triangulation is on one side than on the other (as in an
+    anisotropic remeshing; 1: near-uniform, exactly `n` vertices)."""
+    p = anisotropic_sphere_points(n, density, np.random.default_rng(seed))
     v = bend(limb_rest(p), angle)
     return Generated(validate(v, sphere_faces(p), name=f"limb(n={n}, angle={angle}, "
-                                                       f"seed={seed})"), p)
+                                                       f"seed={seed}, density={density})"), p)
 
 
 def ground_truth_p2p(shape1: Generated, shape2: Generated) -> np.ndarray:

@@ -462,3 +462,30 @@ def learned_features(config: PointNet2Config, params, xyz: np.ndarray, orders: i
         inverse = np.argsort(perm)  # point i sits at position inverse[i] of the permuted input
         total = total + features(config, params, jnp.asarray(xyz[perm]))[inverse]
     return total / orders
+
+
+def surface_features(config: PointNet2Config, params, xyz: np.ndarray, faces: np.ndarray,
+                     n_points: int = 3000, samples: int = 4, seed: int = 0) -> jax.Array:
+    """(n, d) features for the vertices xyz (n, 3) of a mesh with `faces` (m, 3), from the
+    network on `n_points` points drawn uniformly by area on the surface
+    (`mesh.sample_surface`), carried to each vertex by inverse-distance weights of its 3
+    nearest points; the mean over `samples` seeded draws.
+
+    Why: the network then sees the surface, not the vertex list: the same input
+    distribution for the same shape however it is triangulated (an anisotropic remeshing
+    has dense and sparse regions that `learned_features`, one point per vertex, passes on).
+    """
+    from scipy.spatial import cKDTree
+
+    from fmapjax.mesh import sample_surface
+
+    xyz = np.asarray(xyz, np.float64)
+    total = 0.0
+    for r in range(samples):
+        points = sample_surface(xyz, faces, n_points, np.random.default_rng([seed, r]))
+        f = features(config, params, jnp.asarray(points, jnp.float32))
+        dist, idx = cKDTree(points).query(xyz, k=3)
+        w = 1.0 / np.maximum(dist, 1e-10)
+        w = (w / w.sum(1, keepdims=True)).astype(np.float32)
+        total = total + (f[idx] * jnp.asarray(w)[..., None]).sum(1)
+    return total / samples
