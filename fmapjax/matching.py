@@ -18,15 +18,22 @@ import time
 
 import numpy as np
 
-from fmapjax import align, pretrained
+from fmapjax import align, pretrained, quality
 from fmapjax.errors import InputError
-from fmapjax.frames import IDENTITY, Alignment
+from fmapjax.frames import HALF_TURN, IDENTITY, Alignment
 from fmapjax.mesh import Mesh, one_piece, read_mesh
 from fmapjax.model import Model
 from fmapjax.model import load as load_model
 from fmapjax.pipeline import AxiomaticConfig, match_axiomatic
 
 METHODS = ("auto", "learned", "axiomatic")
+# Below this confidence in TGT's frame (`align.learned_rotation`: 1 − E / E_half_turned), the
+# learned map is also made with TGT half-turned about up, and the one keeping more of the
+# orientation kept. Half-turned learned maps are near-isometric and keep orientation (a
+# body's front and back swap with its left and right), so only that share tells them apart:
+# FAUST_r tr_reg_094 → 095 read 0.00 and was half-turned (56.7; turned back, 1.12); right
+# frames read 0.24–0.28 (docs/RESULTS.md).
+HALF_TURN_CHECK_BELOW = 0.15
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -125,8 +132,6 @@ def match(src, tgt, method: str = "auto", model=None, align_inputs: bool = True,
     rotation_tgt set a frame by hand. zoomout: refine (default). cache_dir: where spectra
     are cached (None: nowhere). log: called with progress lines.
     """
-    from fmapjax import quality
-
     say = log or (lambda line: None)
     method = choose_method(method, model)
     t0 = time.perf_counter()
@@ -174,6 +179,21 @@ def match(src, tgt, method: str = "auto", model=None, align_inputs: bool = True,
         t1 = time.perf_counter()
         C12, fitted, refined = model.match(s1, s2, refine=zoomout, feats=feats)
         seconds["fmap"] = time.perf_counter() - t1
+        if align_inputs and rotation_tgt is None and a_tgt.confidence < HALF_TURN_CHECK_BELOW:
+            t1 = time.perf_counter()
+            turned = Alignment(HALF_TURN @ a_tgt.rotation, a_tgt.confidence,
+                               a_tgt.method + "+half-turn")
+            s2_turned = model.prepare("TGT", tgt, turned, cache_dir)
+            other = model.match(s1, s2_turned, refine=zoomout, feats=(feats[0], None))
+            keep = [quality.orientation_share(p[2] if zoomout else p[1], s1.mesh, s.mesh)
+                    for p, s in (((C12, fitted, refined), s2), (other, s2_turned))]
+            say(f"  TGT frame confidence {a_tgt.confidence:.2f}: the half turn about up "
+                f"keeps orientation {keep[1]:.2f} against {keep[0]:.2f}"
+                + (" -> turned" if keep[1] > keep[0] else " -> kept"))
+            if keep[1] > keep[0]:
+                a_tgt, s2 = turned, s2_turned
+                C12, fitted, refined = other
+            seconds["half-turn check"] = time.perf_counter() - t1
         shown_src, shown_tgt = s1.mesh, s2.mesh
         if method == "auto":
             t1 = time.perf_counter()

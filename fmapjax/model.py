@@ -69,10 +69,12 @@ class Model:
     def match(self, shape1: Shape, shape2: Shape, refine: bool = True, feats=None):
         """(C12, p2p_21, p2p_21 after ZoomOut or None) between two prepared shapes, with
         `config.eval`'s settings (`pipeline.match_features`); `feats` = (F1, F2) reuses
-        features already computed."""
+        features already computed (either may be None: computed here)."""
         from fmapjax.pipeline import match_features
 
-        f1, f2 = feats if feats is not None else (self.features(shape1), self.features(shape2))
+        f1, f2 = feats if feats is not None else (None, None)
+        f1 = self.features(shape1) if f1 is None else f1
+        f2 = self.features(shape2) if f2 is None else f2
         return match_features(f1, shape1, f2, shape2, self.config.data.k, self.config.eval,
                               refine)
 
