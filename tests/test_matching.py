@@ -83,7 +83,9 @@ def test_library_match_equals_the_cli_on_two_faust_shapes(data_root, tmp_path, s
                      str(tmp_path / "m")]) == 0
     result = fmapjax.match(src, tgt, cache_dir=cache)
     np.testing.assert_array_equal(result.p2p_21, np.load(tmp_path / "m.npy"))
-    assert result.method == "learned"
+    # both candidates made and scored; here they agree (distortion 0.029 each, 2026-12-17)
+    assert set(result.scores) == set(result.candidates) == {"learned", "axiomatic"}
+    assert result.method in result.scores
     m1 = M.normalise(datasets.load_shape("FAUST_r", "tr_reg_080", data_root))
     vts = [datasets.load_vts("FAUST_r", n, m1.n_vertices, data_root)
            for n in ("tr_reg_080", "tr_reg_081")]
