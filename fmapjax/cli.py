@@ -94,29 +94,39 @@ def _rotation_arg(text, flag: str):
 
 
 def _match(args) -> int:
-    from fmapjax import matching
+    from fmapjax import matching, pretrained
     from fmapjax.evaluate import plot_transfer
+    from fmapjax.mesh import read_mesh
 
     prefix = Path(args.out)
     _writable_folder(prefix.parent, f"--out {args.out}")
+    stems = [Path(t).stem for t in args.tgt]
+    if len(set(stems)) < len(stems):
+        raise FmapjaxError(f"TGT: several targets share a file name ({', '.join(stems)}); "
+                           "their outputs PREFIX_NAME would collide")
     rotations = [_rotation_arg(text, flag) if text else None for text, flag in
                  ((args.rotation_src, "--rotation-src"), (args.rotation_tgt, "--rotation-tgt"))]
-    result = matching.match(args.src, args.tgt, args.method, args.checkpoint,
-                            align_inputs=not args.no_align, rotation_src=rotations[0],
-                            rotation_tgt=rotations[1], zoomout=args.zoomout,
-                            cache_dir=_cache(args), log=print)
-    written = _write_map(prefix, result.p2p_21)
-    if args.png:
-        png = prefix.with_name(prefix.name + ".png")
-        best = result.p2p_21_fitted if result.p2p_21_refined is None else result.p2p_21_refined
-        plot_transfer(png, result.mesh_src, result.mesh_tgt, best)
-        written.append(png)
-    stages = {k: v for k, v in result.seconds.items() if k != "total"}
-    print(f"matched {len(result.p2p_21)} vertices of {args.tgt} to {args.src} ({result.method}) "
-          f"in {result.seconds['total']:.2f} s ("
-          + ", ".join(f"{k} {v:.2f} s" for k, v in stages.items()) + ")")
-    for p in written:
-        print(f"  wrote {p}")
+    src = read_mesh(args.src)  # read, and the model loaded, once for every target
+    model = None
+    if args.method != "axiomatic" and (args.checkpoint or pretrained.available()):
+        model = matching.resolve_model(args.checkpoint)
+    for tgt, stem in zip(args.tgt, stems):
+        out = prefix if len(args.tgt) == 1 else prefix.with_name(f"{prefix.name}_{stem}")
+        result = matching.match(src, tgt, args.method, model, align_inputs=not args.no_align,
+                                rotation_src=rotations[0], rotation_tgt=rotations[1],
+                                zoomout=args.zoomout, cache_dir=_cache(args), log=print)
+        written = _write_map(out, result.p2p_21)
+        if args.png:
+            png = out.with_name(out.name + ".png")
+            best = result.p2p_21_fitted if result.p2p_21_refined is None else result.p2p_21_refined
+            plot_transfer(png, result.mesh_src, result.mesh_tgt, best)
+            written.append(png)
+        stages = {k: v for k, v in result.seconds.items() if k != "total"}
+        print(f"matched {len(result.p2p_21)} vertices of {tgt} to {args.src} ({result.method}) "
+              f"in {result.seconds['total']:.2f} s ("
+              + ", ".join(f"{k} {v:.2f} s" for k, v in stages.items()) + ")")
+        for p in written:
+            print(f"  wrote {p}")
     return 0
 
 
@@ -294,9 +304,13 @@ def build_parser() -> argparse.ArgumentParser:
     d.set_defaults(run=_demo)
 
     m = sub.add_parser("match", help="match two meshes: writes PREFIX.txt (1-based, one line "
-                                     "per vertex of TGT) and PREFIX.npy (0-based)")
+                                     "per vertex of TGT) and PREFIX.npy (0-based); several "
+                                     "TGTs: PREFIX_NAME.txt/.npy each, in one process")
     m.add_argument("src", help="source mesh (.off/.obj/.ply): the matched-to shape")
-    m.add_argument("tgt", help="target mesh: one output line per vertex")
+    m.add_argument("tgt", nargs="+", help="target mesh(es): one output line per vertex; "
+                                          "several are matched one after another in one "
+                                          "process (spectra, model and compiled programs "
+                                          "reused)")
     m.add_argument("--out", required=True, help="output prefix")
     m.add_argument("--method", default="auto", choices=["auto", "learned", "axiomatic"],
                    help="auto (default): with a model (given or shipped), both the learned and "

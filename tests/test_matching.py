@@ -92,3 +92,17 @@ def test_library_match_equals_the_cli_on_two_faust_shapes(data_root, tmp_path, s
     error = evaluate.geodesic_errors(result.p2p_21, vts[0], vts[1],
                                      geodesics.source_rows(m1, vts[0]), 1.0).mean()
     assert error < 3.0, error  # measured 1.23 (2026-12-16, RESULTS); a flipped map scores > 20
+
+
+def test_several_targets_in_one_run_give_the_maps_of_one_run_each(limb_files, tiny_model,
+                                                                    tmp_path, capsys):
+    src, tgt = limb_files
+    common = ["--cache-dir", str(tmp_path / "cache"), "match", "--checkpoint", str(tiny_model),
+              "--no-align"]  # the default method otherwise: both maps, the better kept
+    assert cli.main(common + [str(src), str(tgt), str(src), "--out", str(tmp_path / "many")]) == 0
+    for target in (tgt, src):
+        assert cli.main(common + [str(src), str(target), "--out", str(tmp_path / "one")]) == 0
+        np.testing.assert_array_equal(np.load(tmp_path / f"many_{target.stem}.npy"),
+                                      np.load(tmp_path / "one.npy"))
+    assert cli.main(common + [str(src), str(tgt), str(tgt), "--out", str(tmp_path / "x")]) == 2
+    assert "several targets share a file name" in capsys.readouterr().err
