@@ -28,11 +28,13 @@ from fmapjax.pipeline import AxiomaticConfig, match_axiomatic
 
 METHODS = ("auto", "learned", "axiomatic")
 # Below this confidence in TGT's frame (`align.learned_rotation`: 1 − E / E_half_turned), the
-# learned map is also made with TGT half-turned about up, and the one keeping more of the
-# orientation kept. Half-turned learned maps are near-isometric and keep orientation (a
-# body's front and back swap with its left and right), so only that share tells them apart:
-# FAUST_r tr_reg_094 → 095 read 0.00 and was half-turned (56.7; turned back, 1.12); right
-# frames read 0.24–0.28 (docs/RESULTS.md).
+# learned map is also made with TGT half-turned about up, and that one is taken only if it
+# both keeps more orientation and distorts less (`quality.score`). A half-turned learned
+# map keeps orientation (a body's front and back swap with its left and right) and is
+# nearly isometric, so neither score alone is safe: FAUST_r tr_reg_094 → 095 read 0.00 and
+# was half-turned (56.7; turned back, 1.12, better on both), tr_reg_087 → 090 read 0.09 and
+# was right (4.57; its half turn, 53.4, keeps more orientation but distorts more)
+# (docs/RESULTS.md).
 HALF_TURN_CHECK_BELOW = 0.15
 
 
@@ -185,12 +187,14 @@ def match(src, tgt, method: str = "auto", model=None, align_inputs: bool = True,
                                a_tgt.method + "+half-turn")
             s2_turned = model.prepare("TGT", tgt, turned, cache_dir)
             other = model.match(s1, s2_turned, refine=zoomout, feats=(feats[0], None))
-            keep = [quality.orientation_share(p[2] if zoomout else p[1], s1.mesh, s.mesh)
-                    for p, s in (((C12, fitted, refined), s2), (other, s2_turned))]
-            say(f"  TGT frame confidence {a_tgt.confidence:.2f}: the half turn about up "
-                f"keeps orientation {keep[1]:.2f} against {keep[0]:.2f}"
-                + (" -> turned" if keep[1] > keep[0] else " -> kept"))
-            if keep[1] > keep[0]:
+            kept, half = (quality.score(p[2] if zoomout else p[1], s1.mesh, s.mesh)
+                          for p, s in (((C12, fitted, refined), s2), (other, s2_turned)))
+            better = (half.orientation > kept.orientation and half.distortion < kept.distortion)
+            say(f"  TGT frame confidence {a_tgt.confidence:.2f}: half turned about up, the "
+                f"learned map keeps orientation {half.orientation:.2f} against "
+                f"{kept.orientation:.2f}, distortion {half.distortion:.3f} against "
+                f"{kept.distortion:.3f}" + (" -> turned" if better else " -> kept"))
+            if better:
                 a_tgt, s2 = turned, s2_turned
                 C12, fitted, refined = other
             seconds["half-turn check"] = time.perf_counter() - t1
