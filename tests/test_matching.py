@@ -42,10 +42,13 @@ def test_library_match_equals_the_cli_on_generated_shapes(limb_files, tiny_model
                                                           method, capsys):
     src, tgt = limb_files
     cache = tmp_path / "cache"
-    extra = ["--checkpoint", str(tiny_model)] if method == "learned" else []
+    extra = ["--checkpoint", str(tiny_model), "--png"] if method == "learned" else []
     assert cli.main(["--cache-dir", str(cache), "match", str(src), str(tgt), "--out",
                      str(tmp_path / "m"), "--method", method] + extra) == 0
     printed = capsys.readouterr().out
+    one_based = np.loadtxt(tmp_path / "m.txt", dtype=int)  # the file contract: 1-based rows
+    np.testing.assert_array_equal(one_based, np.load(tmp_path / "m.npy") + 1)
+    assert one_based.min() >= 1 and one_based.max() <= read_mesh(src).n_vertices
     model = Mdl.load(tiny_model) if method == "learned" else None
     result = fmapjax.match(read_mesh(src), tgt, method=method, model=model, cache_dir=cache)
     np.testing.assert_array_equal(result.p2p_21, np.load(tmp_path / "m.npy"))
@@ -54,7 +57,8 @@ def test_library_match_equals_the_cli_on_generated_shapes(limb_files, tiny_model
     assert result.C12.shape == ((30, 30) if method == "axiomatic" else (10, 10))
     assert set(result.seconds) >= {"total"}
     if method == "learned":
-        assert "TGT rotation (" in printed
+        assert "SRC rotation (" in printed and "TGT rotation (" in printed
+        assert (tmp_path / "m.png").stat().st_size > 1000
         assert result.alignment_tgt.method.startswith("learned:SRC")
         # the learned path in the given frames only: no alignment step runs
         plain = fmapjax.match(src, tgt, method="learned", model=model, align_inputs=False,

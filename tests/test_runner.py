@@ -193,30 +193,22 @@ def test_train_and_eval_end_to_end(gen_root, tmp_path, capsys):
     assert "give --out" in capsys.readouterr().err
 
 
-def test_match_cli_contract_learned_and_axiomatic(gen_root, tmp_path, capsys):
-    run = tmp_path / "run"
-    sets = [a for o in TINY + ["train.steps=2", "train.checkpoint_every=2"] for a in ("--set", o)]
-    cfg_file = tmp_path / "tiny.toml"
-    cfg_file.write_text('name = "tiny"\n')
-    common = ["--cache-dir", str(tmp_path / "cache")]
-    assert cli.main(common + ["train", str(cfg_file), "--run-dir", str(run), "--data-root",
-                              str(gen_root)] + sets) == 0
+def test_match_cli_contract_and_errors(gen_root, tmp_path, capsys):
+    # The learned method's contract, with a trained run's checkpoint and --png, is checked
+    # beside the library in tests/test_matching.py.
     src = gen_root / "GEN" / "off" / "limb_000.off"
     tgt = gen_root / "GEN" / "off" / "limb_001.off"
     from fmapjax.mesh import read_mesh
 
+    common = ["--cache-dir", str(tmp_path / "cache")]
     n_src, n_tgt = read_mesh(src).n_vertices, read_mesh(tgt).n_vertices
-    for method, extra in (("learned", ["--checkpoint", str(run), "--png"]), ("axiomatic", [])):
-        prefix = tmp_path / method / "out"
-        assert cli.main(common + ["match", str(src), str(tgt), "--out", str(prefix),
-                                  "--method", method] + extra) == 0
-        one_based = np.loadtxt(f"{prefix}.txt", dtype=int)
-        zero_based = np.load(f"{prefix}.npy")
-        assert one_based.shape == (n_tgt,) and np.array_equal(one_based, zero_based + 1)
-        assert one_based.min() >= 1 and one_based.max() <= n_src
-    printed = capsys.readouterr().out
-    assert "SRC rotation" in printed and "TGT rotation" in printed
-    assert (tmp_path / "learned" / "out.png").stat().st_size > 1000
+    prefix = tmp_path / "axiomatic" / "out"
+    assert cli.main(common + ["match", str(src), str(tgt), "--out", str(prefix),
+                              "--method", "axiomatic"]) == 0
+    one_based = np.loadtxt(f"{prefix}.txt", dtype=int)
+    zero_based = np.load(f"{prefix}.npy")
+    assert one_based.shape == (n_tgt,) and np.array_equal(one_based, zero_based + 1)
+    assert one_based.min() >= 1 and one_based.max() <= n_src
     assert cli.main(common + ["match", str(tmp_path / "missing.off"), str(tgt), "--out",
                               str(tmp_path / "x")]) == 2
     assert "missing.off: no such file" in capsys.readouterr().err
