@@ -53,7 +53,9 @@ class DataConfig:
     net_area: the area shapes are scaled to before the network (0.5 ≈ a height-1 human,
     the scale the default radii expect); evals: 'raw' (of the unit-area shape) or 'max'
     (divided by the largest of the k); yaw_jitter: degrees of random turn about up per
-    sampled shape in training (`prepare.sample_batch`; 0, the paper: none)."""
+    sampled shape in training (`prepare.sample_batch`; 0, the paper: none); points: what the
+    network sees in training, 'vertices' (random vertices, the paper) or 'surface' (random
+    points by area, `prepare.draw`: blind to the triangulation)."""
 
     dataset: str = "FAUST_r"
     split: str = "train"
@@ -63,6 +65,7 @@ class DataConfig:
     net_area: float = 0.5
     evals: str = "raw"
     yaw_jitter: float = 0.0
+    points: str = "vertices"
 
 
 @dataclasses.dataclass(frozen=True)

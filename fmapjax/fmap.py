@@ -89,6 +89,7 @@ def solve_regularised(A: jax.Array, B: jax.Array, mask: jax.Array, alpha: float)
     return spd_solve(systems, rhs)
 
 
+@jax.jit  # one compile per shape: the loop body is a new closure at each trace
 def spd_solve(M: jax.Array, b: jax.Array) -> jax.Array:
     """x (..., n) with M x = b for symmetric positive definite M (..., n, n), by Gauss–Jordan
     elimination without pivoting (stable for SPD), in plain XLA ops.
@@ -116,6 +117,14 @@ def solve_penalised(A: jax.Array, B: jax.Array, evals1: jax.Array, evals2: jax.A
     learned pipeline. mask: 'resolvent', 'laplacian' (on evals1[:k1], evals2[:k2]) or 'none'
     (plain `solve`); α' = alpha ‖A‖² / k1, so `alpha` does not depend on the features' scale.
     """
+    _check_pair(A, B)
+    if mask != "none" and mask not in MASKS:
+        penalty_mask(mask, evals1, evals2)  # the error that names the masks
+    return _solve_penalised(A, B, evals1, evals2, mask, alpha)
+
+
+@functools.partial(jax.jit, static_argnames="mask")  # eager, it was ~40 small dispatches
+def _solve_penalised(A, B, evals1, evals2, mask: str, alpha):
     if mask == "none":
         return solve(A, B)
     k1, k2 = A.shape[0], B.shape[0]

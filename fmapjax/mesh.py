@@ -69,18 +69,25 @@ def area(mesh: Mesh) -> float:
     return float(face_areas(mesh.vertices, mesh.faces).sum())
 
 
-def sample_surface(vertices: np.ndarray, faces: np.ndarray, count: int,
-                   rng: np.random.Generator) -> np.ndarray:
-    """(count, 3) points drawn uniformly by area on the triangles (vertices (n, 3), faces
-    (m, 3)): a face by its area, then a uniform point in it. The same points for the same
-    surface however finely it is triangulated, in distribution."""
+def surface_barycentric(vertices: np.ndarray, faces: np.ndarray, count: int,
+                        rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """(face (count,), bary (count, 3)): points drawn uniformly by area on the triangles
+    (vertices (n, 3), faces (m, 3)), as a face by its area and a uniform point in it; the
+    point is bary @ vertices[faces[face]]. The same points for the same surface however
+    finely it is triangulated, in distribution."""
     fa = face_areas(vertices, faces)
     face = rng.choice(len(faces), count, p=fa / fa.sum())
     u, v = rng.random(count), rng.random(count)
     flip = u + v > 1  # fold the unit square onto the triangle
     u, v = np.where(flip, 1 - u, u), np.where(flip, 1 - v, v)
-    a, b, c = (vertices[faces[face, i]] for i in range(3))
-    return a + u[:, None] * (b - a) + v[:, None] * (c - a)
+    return face, np.stack([1 - u - v, u, v], axis=1)
+
+
+def sample_surface(vertices: np.ndarray, faces: np.ndarray, count: int,
+                   rng: np.random.Generator) -> np.ndarray:
+    """(count, 3) points drawn uniformly by area on the triangles (`surface_barycentric`)."""
+    face, bary = surface_barycentric(vertices, faces, count, rng)
+    return np.einsum("pc,pcd->pd", bary, vertices[faces[face]])
 
 
 def edges(faces: np.ndarray) -> np.ndarray:

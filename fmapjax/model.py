@@ -64,7 +64,8 @@ class Model:
         the cheap estimate for searches over many frames of one shape."""
         from fmapjax.pipeline import sampled_projection
 
-        return sampled_projection(self.config.net, self.params, shape, self.config.data.k)
+        return sampled_projection(self.config.net, self.params, shape, self.config.data.k,
+                                  points=self.config.data.points)
 
     def match(self, shape1: Shape, shape2: Shape, refine: bool = True, feats=None):
         """(C12, p2p_21, p2p_21 after ZoomOut or None) between two prepared shapes, with

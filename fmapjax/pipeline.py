@@ -18,7 +18,7 @@ import numpy as np
 
 from fmapjax import descriptors, fmap, zoomout
 from fmapjax.config import EvalConfig
-from fmapjax.data.prepare import Shape, sample_points, subsample
+from fmapjax.data.prepare import Shape, draw
 from fmapjax.mesh import Mesh, normalise
 from fmapjax.nets.pointnet2 import features
 from fmapjax.spectral import Spectrum, cached_eigenpairs
@@ -159,18 +159,18 @@ def match_axiomatic(mesh1: Mesh, mesh2: Mesh, config: AxiomaticConfig = Axiomati
 
 
 def sampled_projection(net_config, params, shape: Shape, k: int, n_points: int = 2048,
-                       samples: int = 4, seed: int = 0) -> jnp.ndarray:
+                       samples: int = 4, seed: int = 0, points: str = "vertices") -> jnp.ndarray:
     """(k, d) spectral projection evecs_trans[:k] F of a prepared shape's features,
-    estimated as training does: the mean over `samples` seeded random subsets of `n_points`
-    vertices of the subsampled basis (`prepare.subsample`) times the subset's features.
+    estimated as training does: the mean over `samples` seeded draws of `n_points` points
+    (`prepare.draw`: vertices or points on the surface) of the drawn basis times the
+    drawn points' features.
 
     One compile per `n_points`, whatever the mesh size, so it is the cheap projection for
     searches that evaluate many rotations of one shape (`align.learned_rotation`).
     """
     total = 0.0
     for r in range(samples):
-        idx = sample_points(np.random.default_rng([seed, r]), shape, n_points)
-        xyz, evecs_trans = subsample(shape, idx)
+        xyz, evecs_trans = draw(np.random.default_rng([seed, r]), shape, n_points, points)
         total = total + jnp.asarray(evecs_trans[:k]) @ features(net_config, params,
                                                                 jnp.asarray(xyz))
     return total / samples

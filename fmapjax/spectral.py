@@ -8,6 +8,7 @@ negative, so it is negated); `mass` is the lumped Voronoi mass (libigl's
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import hashlib
 import os
@@ -21,7 +22,7 @@ from fmapjax.errors import InputError
 from fmapjax.files import atomic_write
 from fmapjax.mesh import Mesh
 
-CACHE_VERSION = 1
+CACHE_VERSION = 2
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -124,11 +125,18 @@ def default_cache_dir() -> Path:
 
 
 def mesh_key(mesh: Mesh, *extra) -> str:
-    """Hex digest of the geometry, connectivity and any settings in `extra`."""
+    """Hex digest of what intrinsic quantities (spectra, geodesics) depend on: the
+    connectivity and the edge lengths, and any settings in `extra`. Lengths are read to
+    ~1e-9 of their mean, so a rigidly moved copy (turned, shifted) has the same key: the
+    matcher decomposes each input once however many frames it tries."""
+    v = np.asarray(mesh.vertices, dtype=np.float64)
+    f = np.ascontiguousarray(mesh.faces, dtype=np.int64)
+    lengths = np.linalg.norm(v[f] - v[np.roll(f, -1, axis=1)], axis=2)
+    scale = float(lengths.mean())
     h = hashlib.sha256()
-    h.update(np.ascontiguousarray(mesh.vertices, dtype=np.float64).tobytes())
-    h.update(np.ascontiguousarray(mesh.faces, dtype=np.int64).tobytes())
-    h.update(repr((CACHE_VERSION,) + extra).encode())
+    h.update(f.tobytes())
+    h.update(np.round(lengths / scale * 2.0 ** 30).astype(np.int64).tobytes())
+    h.update(repr((CACHE_VERSION, mesh.n_vertices, f"{scale:.9e}") + extra).encode())
     return h.hexdigest()[:32]
 
 
@@ -143,19 +151,49 @@ def _load_cached(path: Path, n: int) -> Spectrum | None:
     return Spectrum(evals, evecs, mass) if ok else None
 
 
+# The last spectra computed or read, by `mesh_key`: a bounded memo of a pure function, so
+# that one process matching many pairs, or one shape in many frames, decomposes each
+# surface once even without a disk cache. Arrays are read-only so no caller can alter it.
+_RECENT: collections.OrderedDict[str, Spectrum] = collections.OrderedDict()
+RECENT_BYTES = 256 * 2 ** 20
+
+
+def _remember(key: str, spec: Spectrum) -> None:
+    for a in (spec.evals, spec.evecs, spec.mass):
+        a.flags.writeable = False
+    _RECENT[key] = spec
+    _RECENT.move_to_end(key)
+    while len(_RECENT) > 1 and sum(s.evecs.nbytes for s in _RECENT.values()) > RECENT_BYTES:
+        _RECENT.popitem(last=False)
+
+
+def clear_memo() -> None:
+    """Forget the spectra held in memory (the disk cache is untouched): the next
+    `cached_eigenpairs` reads the disk or decomposes again, e.g. to time it."""
+    _RECENT.clear()
+
+
 def cached_eigenpairs(mesh: Mesh, k: int, cache_dir: str | os.PathLike | None = None,
                       ) -> Spectrum:
-    """`eigenpairs(mesh, k)` as float32, through a per-shape `.npz` cache in
-    `cache_dir`/spectra (None: computed and not stored).
+    """`eigenpairs(mesh, k)` as float32 (read-only arrays), through an in-memory memo of
+    the last spectra and a per-shape `.npz` cache in `cache_dir`/spectra (None: not
+    stored on disk).
 
-    The key hashes vertices, faces and settings; a cache holding fewer than `k` pairs, or a
-    corrupt or truncated file, is recomputed and replaced.
+    The key (`mesh_key`) reads connectivity and edge lengths, so a turned or shifted copy
+    hits; a cache holding fewer than `k` pairs, or a corrupt or truncated file, is
+    recomputed and replaced.
     """
+    key = mesh_key(mesh, "voronoi")
+    hit = _RECENT.get(key)
+    if hit is not None and hit.k >= k:
+        _RECENT.move_to_end(key)
+        return hit.truncate(k)
     path = None
     if cache_dir is not None:
-        path = Path(cache_dir) / "spectra" / f"{mesh_key(mesh, 'voronoi')}.npz"
+        path = Path(cache_dir) / "spectra" / f"{key}.npz"
         hit = _load_cached(path, mesh.n_vertices) if path.exists() else None
         if hit is not None and hit.k >= k:
+            _remember(key, hit)
             return hit.truncate(k)
     spec = eigenpairs(mesh, k)
     spec = Spectrum(spec.evals.astype(np.float32), spec.evecs.astype(np.float32),
@@ -163,4 +201,5 @@ def cached_eigenpairs(mesh: Mesh, k: int, cache_dir: str | os.PathLike | None = 
     if path is not None:
         atomic_write(path, lambda f: np.savez(f, evals=spec.evals, evecs=spec.evecs,
                                               mass=spec.mass))
+    _remember(key, spec)
     return spec

@@ -129,7 +129,7 @@ def fit(config, shapes, run_dir, progress: bool = True, stop_after: int | None =
     with open(log_path, "a") as log:
         for t in range(start, end):
             batch = sample_batch(shapes, opt.batch, data.n_points, opt.seed, t,
-                                 data.yaw_jitter)
+                                 data.yaw_jitter, data.points)
             state, metrics = step_fn(state, batch)
             done = t + 1
             if done % opt.log_every == 0 or done == end:

@@ -49,6 +49,7 @@ def test_cache_hit_miss_upgrade_corruption(tmp_path):
     assert s20.k == 20 and np.load(files[0])["evals"].shape == (20,)
     np.testing.assert_allclose(s20.evals[:10], s10.evals, rtol=1e-4, atol=1e-4)
     files[0].write_bytes(files[0].read_bytes()[:200])  # truncate
+    spectral.clear_memo()  # else the copy in memory answers and the file is never read
     again = spectral.cached_eigenpairs(m, 20, tmp_path)
     np.testing.assert_allclose(again.evals, s20.evals, rtol=1e-5)
     assert np.load(files[0])["evals"].shape == (20,)
@@ -109,3 +110,23 @@ def test_tiny_meshes_dense_solve_and_too_few_vertices_for_k():
     np.testing.assert_allclose(dense.evals[:37], lanczos.evals, rtol=1e-9, atol=1e-9)
     gram = dense.evecs.T @ (dense.mass[:, None] * dense.evecs)  # M-orthonormal
     np.testing.assert_allclose(gram, np.eye(39), atol=1e-9)
+
+
+def test_a_turned_or_shifted_copy_is_decomposed_once(monkeypatch):
+    # The matcher tries many frames of one shape: its spectrum must not be solved again.
+    m = synthetic.limb(700, seed=4).mesh
+    moved = M.rotate(m, M.rotation_matrix("y", 73.0)).replace(
+        vertices=M.rotate(m, M.rotation_matrix("y", 73.0)).vertices + [0.3, -2.0, 5.0])
+    assert spectral.mesh_key(moved) == spectral.mesh_key(m)
+    assert spectral.mesh_key(M.scale_to_area(m, 2.0)) != spectral.mesh_key(m)
+    bent = synthetic.limb(700, angle=30.0, seed=4).mesh  # same faces, other lengths
+    assert spectral.mesh_key(bent) != spectral.mesh_key(m)
+    spectral.clear_memo()
+    first = spectral.cached_eigenpairs(m, 12)
+    calls = []
+    monkeypatch.setattr(spectral, "eigenpairs", lambda *a: calls.append(a))
+    again = spectral.cached_eigenpairs(moved, 8)
+    assert not calls and again.evecs.base is not None  # a view of the memo, not a solve
+    np.testing.assert_array_equal(again.evecs, first.evecs[:, :8])
+    with pytest.raises(ValueError):  # read-only: a caller cannot alter the memo
+        again.evecs[0, 0] = 1.0

@@ -18,8 +18,8 @@ from fmapjax import frames
 from fmapjax.config import DataConfig
 from fmapjax.data import datasets
 from fmapjax.errors import DataError, InputError
-from fmapjax.mesh import (Mesh, center, normalise, random_rotation, rotation_matrix,
-                          scale_to_area)
+from fmapjax.mesh import (Mesh, center, face_areas, normalise, random_rotation,
+                          rotation_matrix, scale_to_area, surface_barycentric)
 from fmapjax.spectral import cached_eigenpairs
 
 
@@ -114,10 +114,37 @@ def subsample(shape: Shape, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return shape.xyz[idx], shape.evecs_trans[:, idx] * (n / len(idx))
 
 
+POINTS = ("vertices", "surface")
+
+
+def draw(rng: np.random.Generator, shape: Shape, n_points: int,
+         points: str = "vertices") -> tuple[np.ndarray, np.ndarray]:
+    """(xyz (N, 3), evecs_trans (k, N)) of N = n_points random points of `shape`, such that
+    evecs_trans @ f estimates the projection evecs_trans @ f of a function f on the shape.
+
+    points='vertices': random vertices (`subsample`), weighted by their mass; the network
+    then sees the vertex list, dense where the triangulation is. 'surface': points drawn
+    uniformly by area (`mesh.surface_barycentric`), the basis interpolated in their
+    triangles, each of weight area / N; the network sees the surface alone, whatever its
+    triangulation."""
+    if points == "vertices":
+        return subsample(shape, sample_points(rng, shape, n_points))
+    if points != "surface":
+        raise InputError(f"points={points!r}: use one of {', '.join(POINTS)}")
+    faces = shape.mesh.faces
+    face, bary = surface_barycentric(shape.mesh.vertices, faces, n_points, rng)
+    corners = faces[face]  # (N, 3)
+    xyz = np.einsum("pc,pcd->pd", bary, shape.xyz[corners].astype(np.float64))
+    evecs = np.einsum("pc,pck->pk", bary, shape.evecs[corners])
+    area = float(face_areas(shape.mesh.vertices, faces).sum())
+    return xyz.astype(np.float32), (evecs.T * (area / n_points)).astype(np.float32)
+
+
 def sample_batch(shapes: list[Shape], batch: int, n_points: int, seed: int, step: int,
-                 yaw_jitter: float = 0.0) -> dict:
-    """B random pairs (i ≠ j) with n_points random vertices each, as the train step wants:
-    xyz1/2 (B, N, 3), evecs_trans1/2 (B, k, N) scaled by n/N, evals1/2 (B, k).
+                 yaw_jitter: float = 0.0, points: str = "vertices") -> dict:
+    """B random pairs (i ≠ j) with n_points random points each (`draw`: vertices or points
+    on the surface), as the train step wants: xyz1/2 (B, N, 3), evecs_trans1/2 (B, k, N),
+    evals1/2 (B, k).
 
     yaw_jitter > 0: each sampled shape is turned about up (+y, through its centroid) by its
     own uniform random angle in [−yaw_jitter, yaw_jitter] degrees, so that training meets
@@ -125,6 +152,8 @@ def sample_batch(shapes: list[Shape], batch: int, n_points: int, seed: int, step
     so pairs and points do not depend on yaw_jitter (0, the paper: no turn)."""
     if not 0 <= yaw_jitter <= 180:  # also rejects NaN
         raise InputError(f"data.yaw_jitter={yaw_jitter}: use degrees in [0, 180]")
+    if points not in POINTS:
+        raise InputError(f"data.points={points!r}: use one of {', '.join(POINTS)}")
     rng = np.random.default_rng([seed, step])
     yaw_rng = np.random.default_rng([seed, step, 1])
     out = {key: [] for key in ("xyz1", "xyz2", "evecs_trans1", "evecs_trans2", "evals1",
@@ -132,7 +161,7 @@ def sample_batch(shapes: list[Shape], batch: int, n_points: int, seed: int, step
     for _ in range(batch):
         i, j = rng.choice(len(shapes), 2, replace=False)
         for tag, s in (("1", shapes[i]), ("2", shapes[j])):
-            xyz, evecs_trans = subsample(s, sample_points(rng, s, n_points))
+            xyz, evecs_trans = draw(rng, s, n_points, points)
             if yaw_jitter > 0:
                 xyz = xyz @ rotation_matrix("y", yaw_rng.uniform(-yaw_jitter, yaw_jitter)).T
             out["xyz" + tag].append(xyz)

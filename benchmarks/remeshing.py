@@ -1,0 +1,162 @@
+"""The default matcher against re-triangulated targets (issue 23).
+
+    python benchmarks/remeshing.py [--model PATH] [--pairs 5] [--datasets FAUST_r SCAPE_a]
+                                   [--variants ...] [--out runs/remeshing.json]
+    python benchmarks/remeshing.py --features [--model PATH]
+
+Seeded test pairs (SRC, TGT) of each dataset; TGT re-triangulated several ways
+(`fmapjax.remesh`); each variant matched to SRC as stored by `fmapjax.match` (default
+'auto': learned and axiomatic, automatic alignment, ZoomOut), which also returns the
+learned-only and axiomatic-only maps (its candidates), so the three are scored from one run.
+
+Scoring (ground truth used only here): each ground-truth point of TGT is read at the
+variant's vertex nearest to it (`remesh.nearest_vertices` of the clean positions); mean
+geodesic error x100 on unit-area SRC. On the 2k variant that reading includes the
+resolution's own error (its nearest vertex may be an edge away).
+
+--features: the stability of the network's features under re-triangulation, as the
+model's inference computes them (eval.points) and the other way: the mean distance of the
+features at corresponding points of TGT and each variant, relative to the mean distance
+between the features of random pairs of TGT's points.
+"""
+import argparse
+import json
+import sys
+import time
+import warnings
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).parent))
+import common  # noqa: E402
+
+VARIANTS = ("original", "anisotropic", "iso2k", "iso8k", "iso20k", "flips", "noise")
+ap = argparse.ArgumentParser()
+ap.add_argument("--model", default=None, help="a saved model or run folder (default: shipped)")
+ap.add_argument("--pairs", type=int, default=5, help="seeded test pairs per dataset")
+ap.add_argument("--seed", type=int, default=0)
+ap.add_argument("--datasets", nargs="+", default=["FAUST_r", "SCAPE_a"])
+ap.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=VARIANTS)
+ap.add_argument("--features", action="store_true", help="feature stability instead")
+ap.add_argument("--out", default=None, help="write the rows as JSON here")
+args = ap.parse_args()
+warnings.simplefilter("ignore")
+
+import numpy as np  # noqa: E402
+
+from fmapjax import evaluate, geodesics, matching, mesh as M, model as MD, remesh  # noqa: E402
+from fmapjax.data import datasets as D  # noqa: E402
+from fmapjax.frames import IDENTITY  # noqa: E402
+
+root = common.data_root()
+model = MD.load(args.model)
+
+
+def variant(name: str, mesh: M.Mesh, seed: int) -> tuple[M.Mesh, np.ndarray]:
+    """(TGT re-triangulated, its vertices' clean positions on TGT's surface)."""
+    rng = np.random.default_rng(seed)
+    if name == "original":
+        out = mesh
+    elif name == "anisotropic":  # 4000 faces, then one side refined twice: 16x denser there
+        out = remesh.anisotropic(mesh, 4000, axis=0, times=2)
+    elif name.startswith("iso"):
+        out = remesh.isotropic(mesh, int(name[3:-1]) * 1000)
+    elif name == "flips":
+        out = remesh.flip_edges(mesh, 0.3, rng)
+    else:  # noise: 10% of the mean edge length, the rows unchanged
+        return remesh.jitter(mesh, 0.1, rng), mesh.vertices
+    return out, out.vertices
+
+
+def test_pairs(dataset: str) -> list[tuple[str, str]]:
+    names = D.shape_names(dataset, "test", root)
+    pairs = [(a, b) for i, a in enumerate(names) for b in names[i + 1:]]
+    pick = np.random.default_rng(args.seed).choice(len(pairs), min(args.pairs, len(pairs)),
+                                                   replace=False)
+    return [pairs[i] for i in sorted(pick)]
+
+
+def relative_gap(fa: np.ndarray, fb: np.ndarray, rng) -> float:
+    """Mean |fa - fb| at corresponding rows over the mean |fa[i] - fa[j]| of random rows."""
+    i, j = rng.integers(0, len(fa), (2, 2000))
+    return float(np.linalg.norm(fa - fb, axis=1).mean()
+                 / np.linalg.norm(fa[i] - fa[j], axis=1).mean())
+
+
+def features_table():
+    import dataclasses
+
+    shown = model.config.eval.points
+    other = "vertices" if shown == "surface" else "surface"
+    models = {p: dataclasses.replace(model, config=dataclasses.replace(
+        model.config, eval=dataclasses.replace(model.config.eval, points=p)))
+        for p in (shown, other)}
+    print(f"| {model.label} | " + " | ".join(f"{p} input" for p in models) + " |")
+    print("|---|" + "---|" * len(models))
+    rows = []
+    for dataset in args.datasets:
+        names = sorted({n for pair in test_pairs(dataset) for n in pair})[:3]
+        for v in args.variants[1:]:
+            gaps = {p: [] for p in models}
+            for name in names:
+                tgt = D.load_shape(dataset, name, root)
+                # the files' frames are not needed: the same rotation for both copies
+                copy, clean = variant(v, tgt, 0)
+                rows_on_copy = remesh.nearest_vertices(tgt.vertices, clean)
+                for p, m in models.items():
+                    fa = np.asarray(m.features(m.prepare("a", tgt, IDENTITY)))
+                    fb = np.asarray(m.features(m.prepare("b", copy, IDENTITY)))
+                    gaps[p].append(relative_gap(fa, fb[rows_on_copy], np.random.default_rng(0)))
+            row = {"dataset": dataset, "variant": v, **{p: float(np.mean(g)) for p, g in gaps.items()}}
+            rows.append(row)
+            print(f"| {dataset} {v} | " + " | ".join(f"{row[p]:.3f}" for p in models) + " |",
+                  flush=True)
+    return rows
+
+
+def match_table():
+    rows = []
+    print("| dataset | variant | TGT vertices | default | learned | axiomatic | chosen | "
+          "TGT frame | s |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for dataset in args.datasets:
+        for src_name, tgt_name in test_pairs(dataset):
+            src = D.load_shape(dataset, src_name, root)
+            tgt = D.load_shape(dataset, tgt_name, root)
+            vts1 = D.load_vts(dataset, src_name, src.n_vertices, root, src.kept)
+            vts2 = D.load_vts(dataset, tgt_name, tgt.n_vertices, root, tgt.kept)
+            dist1 = geodesics.source_rows(M.normalise(src), vts1)
+            for v in args.variants:
+                copy, clean = variant(v, tgt, 0)
+                corr2 = remesh.nearest_vertices(tgt.vertices[vts2], clean)
+                t = time.perf_counter()
+                r = matching.match(src, copy, model=model)
+                wall = time.perf_counter() - t
+                err = {name: float(evaluate.geodesic_errors(p2p, vts1, corr2, dist1, 1.0).mean())
+                       for name, p2p in (("default", r.p2p_21_refined), *r.candidates.items())}
+                row = {"dataset": dataset, "src": src_name, "tgt": tgt_name, "variant": v,
+                       "n_tgt": copy.n_vertices, **err, "chosen": r.method,
+                       "tgt_frame": f"{r.alignment_tgt.method} {r.alignment_tgt.confidence:.2f}",
+                       "seconds": round(wall, 1)}
+                rows.append(row)
+                print(f"| {dataset} {src_name}→{tgt_name} | {v} | {copy.n_vertices} | "
+                      f"{err['default']:.2f} | {err['learned']:.2f} | {err['axiomatic']:.2f} | "
+                      f"{r.method} | {row['tgt_frame']} | {wall:.0f} |", flush=True)
+    print("\n| dataset | variant | default mean (worst) | learned | axiomatic | "
+          "default / original |\n|---|---|---|---|---|---|")
+    for dataset in args.datasets:
+        base = np.mean([r["default"] for r in rows if r["dataset"] == dataset
+                        and r["variant"] == "original"] or [np.nan])
+        for v in args.variants:
+            sel = [r for r in rows if r["dataset"] == dataset and r["variant"] == v]
+            mean = {k: np.mean([r[k] for r in sel]) for k in ("default", "learned", "axiomatic")}
+            worst = max(r["default"] for r in sel)
+            print(f"| {dataset} | {v} | {mean['default']:.2f} ({worst:.2f}) | "
+                  f"{mean['learned']:.2f} | {mean['axiomatic']:.2f} | "
+                  f"{mean['default'] / base:.2f} |")
+    return rows
+
+
+print(f"benchmarks/remeshing.py {' '.join(sys.argv[1:])}; model {model.label}; {common.machine()}")
+rows = features_table() if args.features else match_table()
+if args.out:
+    Path(args.out).write_text(json.dumps(rows, indent=1))
