@@ -93,28 +93,65 @@ def _rotation_arg(text, flag: str):
                        "3×3 matrix")
 
 
+def _match_jobs(args) -> list[tuple[str, str, Path]]:
+    """(SRC, TGT, output prefix) of each pair: SRC TGT [TGT ...] --out PREFIX, or
+    --pairs FILE --out FOLDER (one 'SRC TGT' a line, paths relative to FILE's folder;
+    outputs FOLDER/SRCSTEM__TGTSTEM)."""
+    if args.pairs is None:
+        if args.src is None or not args.tgt:
+            raise FmapjaxError("give SRC and TGT (or --pairs FILE)")
+        prefix = Path(args.out)
+        _writable_folder(prefix.parent, f"--out {args.out}")
+        stems = [Path(t).stem for t in args.tgt]
+        if len(set(stems)) < len(stems):
+            raise FmapjaxError(f"TGT: several targets share a file name ({', '.join(stems)}); "
+                               "their outputs PREFIX_NAME would collide")
+        return [(args.src, t, prefix if len(stems) == 1 else prefix.with_name(
+            f"{prefix.name}_{stem}")) for t, stem in zip(args.tgt, stems)]
+    if args.src is not None:
+        raise FmapjaxError("--pairs FILE lists the meshes: give no SRC or TGT with it")
+    listing = Path(args.pairs)
+    try:
+        lines = listing.read_text().splitlines()
+    except OSError as exc:
+        raise FmapjaxError(f"--pairs {listing}: cannot read ({exc.strerror})") from None
+    folder = _writable_folder(Path(args.out), f"--out {args.out}")
+    jobs = []
+    for number, line in enumerate(lines, 1):
+        words = line.split("#", 1)[0].split()
+        if not words:
+            continue
+        if len(words) != 2:
+            raise FmapjaxError(f"{listing}:{number}: expected 'SRC TGT', got {line.strip()!r}")
+        src, tgt = (str(listing.parent / w) for w in words)
+        jobs.append((src, tgt, folder / f"{Path(src).stem}__{Path(tgt).stem}"))
+    if not jobs:
+        raise FmapjaxError(f"--pairs {listing}: no pairs in the file")
+    if len({out for *_, out in jobs}) < len(jobs):
+        raise FmapjaxError(f"--pairs {listing}: a pair is listed twice (or two share file "
+                           "names); their outputs would collide")
+    return jobs
+
+
 def _match(args) -> int:
     from fmapjax import matching, pretrained
     from fmapjax.evaluate import plot_transfer
     from fmapjax.mesh import read_mesh
 
-    prefix = Path(args.out)
-    _writable_folder(prefix.parent, f"--out {args.out}")
-    stems = [Path(t).stem for t in args.tgt]
-    if len(set(stems)) < len(stems):
-        raise FmapjaxError(f"TGT: several targets share a file name ({', '.join(stems)}); "
-                           "their outputs PREFIX_NAME would collide")
+    jobs = _match_jobs(args)  # every argument checked before the first match
     rotations = [_rotation_arg(text, flag) if text else None for text, flag in
                  ((args.rotation_src, "--rotation-src"), (args.rotation_tgt, "--rotation-tgt"))]
-    src = read_mesh(args.src)  # read, and the model loaded, once for every target
+    meshes = {}  # each file read once, the model loaded once, for every pair
     model = None
     if args.method != "axiomatic" and (args.checkpoint or pretrained.available()):
         model = matching.resolve_model(args.checkpoint)
-    for tgt, stem in zip(args.tgt, stems):
-        out = prefix if len(args.tgt) == 1 else prefix.with_name(f"{prefix.name}_{stem}")
-        result = matching.match(src, tgt, args.method, model, align_inputs=not args.no_align,
-                                rotation_src=rotations[0], rotation_tgt=rotations[1],
-                                zoomout=args.zoomout, cache_dir=_cache(args), log=print)
+    for src, tgt, out in jobs:
+        if src not in meshes:
+            meshes[src] = read_mesh(src)
+        result = matching.match(meshes[src], tgt, args.method, model,
+                                align_inputs=not args.no_align, rotation_src=rotations[0],
+                                rotation_tgt=rotations[1], zoomout=args.zoomout,
+                                cache_dir=_cache(args), log=print)
         written = _write_map(out, result.p2p_21)
         if args.png:
             png = out.with_name(out.name + ".png")
@@ -122,7 +159,7 @@ def _match(args) -> int:
             plot_transfer(png, result.mesh_src, result.mesh_tgt, best)
             written.append(png)
         stages = {k: v for k, v in result.seconds.items() if k != "total"}
-        print(f"matched {len(result.p2p_21)} vertices of {tgt} to {args.src} ({result.method}) "
+        print(f"matched {len(result.p2p_21)} vertices of {tgt} to {src} ({result.method}) "
               f"in {result.seconds['total']:.2f} s ("
               + ", ".join(f"{k} {v:.2f} s" for k, v in stages.items()) + ")")
         for p in written:
@@ -306,12 +343,16 @@ def build_parser() -> argparse.ArgumentParser:
     m = sub.add_parser("match", help="match two meshes: writes PREFIX.txt (1-based, one line "
                                      "per vertex of TGT) and PREFIX.npy (0-based); several "
                                      "TGTs: PREFIX_NAME.txt/.npy each, in one process")
-    m.add_argument("src", help="source mesh (.off/.obj/.ply): the matched-to shape")
-    m.add_argument("tgt", nargs="+", help="target mesh(es): one output line per vertex; "
+    m.add_argument("src", nargs="?", help="source mesh (.off/.obj/.ply): the matched-to shape")
+    m.add_argument("tgt", nargs="*", help="target mesh(es): one output line per vertex; "
                                           "several are matched one after another in one "
                                           "process (spectra, model and compiled programs "
                                           "reused)")
-    m.add_argument("--out", required=True, help="output prefix")
+    m.add_argument("--pairs", default=None, metavar="FILE",
+                   help="match the pairs listed in FILE instead, one 'SRC TGT' a line (paths "
+                        "relative to FILE's folder, # comments), in one process; --out is "
+                        "then a folder receiving SRCSTEM__TGTSTEM.txt/.npy")
+    m.add_argument("--out", required=True, help="output prefix (with --pairs: a folder)")
     m.add_argument("--method", default="auto", choices=["auto", "learned", "axiomatic"],
                    help="auto (default): with a model (given or shipped), both the learned and "
                         "the axiomatic map, keeping the better by an intrinsic score "

@@ -110,3 +110,22 @@ def test_several_targets_in_one_run_give_the_maps_of_one_run_each(limb_files, ti
                                       np.load(tmp_path / "one.npy"))
     assert cli.main(common + [str(src), str(tgt), str(tgt), "--out", str(tmp_path / "x")]) == 2
     assert "several targets share a file name" in capsys.readouterr().err
+
+
+def test_a_pairs_file_gives_the_maps_of_one_run_each(limb_files, tiny_model, tmp_path, capsys):
+    src, tgt = limb_files
+    common = ["--cache-dir", str(tmp_path / "cache"), "match", "--checkpoint", str(tiny_model),
+              "--no-align"]
+    listing = src.parent / "pairs.txt"  # paths relative to the file's folder
+    listing.write_text(f"# src tgt\n{src.name} {tgt.name}\n\n{tgt.name} {src.name}  # back\n")
+    assert cli.main(common + ["--pairs", str(listing), "--out", str(tmp_path / "all")]) == 0
+    for a, b in ((src, tgt), (tgt, src)):
+        assert cli.main(common + [str(a), str(b), "--out", str(tmp_path / "one")]) == 0
+        np.testing.assert_array_equal(np.load(tmp_path / "all" / f"{a.stem}__{b.stem}.npy"),
+                                      np.load(tmp_path / "one.npy"))
+    capsys.readouterr()
+    listing.write_text(f"{src.name} {tgt.name}\n{src.name}\n")
+    assert cli.main(common + ["--pairs", str(listing), "--out", str(tmp_path / "bad")]) == 2
+    assert "pairs.txt:2: expected 'SRC TGT'" in capsys.readouterr().err
+    assert cli.main(common + ["--pairs", str(listing), str(src), "--out", str(tmp_path)]) == 2
+    assert "give no SRC or TGT" in capsys.readouterr().err
