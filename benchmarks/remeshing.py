@@ -15,9 +15,9 @@ geodesic error x100 on unit-area SRC. On the 2k variant that reading includes th
 resolution's own error (its nearest vertex may be an edge away).
 
 --features: the stability of the network's features under re-triangulation, as the
-model's inference computes them (eval.points) and the other way: the mean distance of the
-features at corresponding points of TGT and each variant, relative to the mean distance
-between the features of random pairs of TGT's points.
+model's inference computes them (eval.points) and the other way: the distance of the
+features at corresponding points of TGT and each variant, relative to the spatially
+varying part of TGT's features (`relative_gap`), over 3 TGT shapes.
 """
 import argparse
 import json
@@ -45,7 +45,7 @@ import numpy as np  # noqa: E402
 
 from fmapjax import evaluate, geodesics, matching, mesh as M, model as MD, remesh  # noqa: E402
 from fmapjax.data import datasets as D  # noqa: E402
-from fmapjax.frames import IDENTITY  # noqa: E402
+from fmapjax.frames import IDENTITY, rotation_angle  # noqa: E402
 
 root = common.data_root()
 model = MD.load(args.model)
@@ -75,11 +75,11 @@ def test_pairs(dataset: str) -> list[tuple[str, str]]:
     return [pairs[i] for i in sorted(pick)]
 
 
-def relative_gap(fa: np.ndarray, fb: np.ndarray, rng) -> float:
-    """Mean |fa - fb| at corresponding rows over the mean |fa[i] - fa[j]| of random rows."""
-    i, j = rng.integers(0, len(fa), (2, 2000))
-    return float(np.linalg.norm(fa - fb, axis=1).mean()
-                 / np.linalg.norm(fa[i] - fa[j], axis=1).mean())
+def relative_gap(fa: np.ndarray, fb: np.ndarray) -> float:
+    """‖fa − fb‖ at corresponding rows relative to the spatially varying part of fa
+    (constant offsets removed), as tests/test_pointnet2.py measures it."""
+    fa, fb = fa - fa.mean(0), fb - fb.mean(0)
+    return float(np.linalg.norm(fa - fb) / np.linalg.norm(fa))
 
 
 def features_table():
@@ -105,7 +105,7 @@ def features_table():
                 for p, m in models.items():
                     fa = np.asarray(m.features(m.prepare("a", tgt, IDENTITY)))
                     fb = np.asarray(m.features(m.prepare("b", copy, IDENTITY)))
-                    gaps[p].append(relative_gap(fa, fb[rows_on_copy], np.random.default_rng(0)))
+                    gaps[p].append(relative_gap(fa, fb[rows_on_copy]))
             row = {"dataset": dataset, "variant": v, **{p: float(np.mean(g)) for p, g in gaps.items()}}
             rows.append(row)
             print(f"| {dataset} {v} | " + " | ".join(f"{row[p]:.3f}" for p in models) + " |",
@@ -116,8 +116,8 @@ def features_table():
 def match_table():
     rows = []
     print("| dataset | variant | TGT vertices | default | learned | axiomatic | chosen | "
-          "TGT frame | s |")
-    print("|---|---|---|---|---|---|---|---|---|")
+          "TGT frame | frame vs original, deg | s |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for dataset in args.datasets:
         for src_name, tgt_name in test_pairs(dataset):
             src = D.load_shape(dataset, src_name, root)
@@ -125,6 +125,7 @@ def match_table():
             vts1 = D.load_vts(dataset, src_name, src.n_vertices, root, src.kept)
             vts2 = D.load_vts(dataset, tgt_name, tgt.n_vertices, root, tgt.kept)
             dist1 = geodesics.source_rows(M.normalise(src), vts1)
+            frame_of_original = None
             for v in args.variants:
                 copy, clean = variant(v, tgt, 0)
                 corr2 = remesh.nearest_vertices(tgt.vertices[vts2], clean)
@@ -133,16 +134,22 @@ def match_table():
                 wall = time.perf_counter() - t
                 err = {name: float(evaluate.geodesic_errors(p2p, vts1, corr2, dist1, 1.0).mean())
                        for name, p2p in (("default", r.p2p_21_refined), *r.candidates.items())}
+                if v == "original":
+                    frame_of_original = r.alignment_tgt.rotation
+                # how differently the chain turned this copy from the original (the
+                # rotations act on the same surface, so they compare directly)
+                turn = (rotation_angle(r.alignment_tgt.rotation @ frame_of_original.T)
+                        if frame_of_original is not None else float("nan"))
                 row = {"dataset": dataset, "src": src_name, "tgt": tgt_name, "variant": v,
                        "n_tgt": copy.n_vertices, **err, "chosen": r.method,
                        "tgt_frame": f"{r.alignment_tgt.method} {r.alignment_tgt.confidence:.2f}",
-                       "seconds": round(wall, 1)}
+                       "frame_vs_original": turn, "seconds": round(wall, 1)}
                 rows.append(row)
                 print(f"| {dataset} {src_name}→{tgt_name} | {v} | {copy.n_vertices} | "
                       f"{err['default']:.2f} | {err['learned']:.2f} | {err['axiomatic']:.2f} | "
-                      f"{r.method} | {row['tgt_frame']} | {wall:.0f} |", flush=True)
+                      f"{r.method} | {row['tgt_frame']} | {turn:.1f} | {wall:.0f} |", flush=True)
     print("\n| dataset | variant | default mean (worst) | learned | axiomatic | "
-          "default / original |\n|---|---|---|---|---|---|")
+          "default / original | largest frame change, deg |\n|---|---|---|---|---|---|---|")
     for dataset in args.datasets:
         base = np.mean([r["default"] for r in rows if r["dataset"] == dataset
                         and r["variant"] == "original"] or [np.nan])
@@ -152,7 +159,8 @@ def match_table():
             worst = max(r["default"] for r in sel)
             print(f"| {dataset} | {v} | {mean['default']:.2f} ({worst:.2f}) | "
                   f"{mean['learned']:.2f} | {mean['axiomatic']:.2f} | "
-                  f"{mean['default'] / base:.2f} |")
+                  f"{mean['default'] / base:.2f} | "
+                  f"{max(r['frame_vs_original'] for r in sel):.1f} |")
     return rows
 
 

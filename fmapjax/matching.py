@@ -19,6 +19,7 @@ import time
 import numpy as np
 
 from fmapjax import align, pretrained, quality
+from fmapjax.data.prepare import Shape
 from fmapjax.errors import InputError
 from fmapjax.frames import HALF_TURN, IDENTITY, Alignment
 from fmapjax.mesh import Mesh, one_piece, read_mesh
@@ -121,6 +122,80 @@ def choose_method(method: str, model) -> str:
     return method
 
 
+@dataclasses.dataclass(frozen=True, eq=False)
+class _Learned:
+    """The learned path's outcome: frames, prepared shapes, maps, and the chooser's score
+    of the map where the half-turn check already read it (else None)."""
+
+    a_src: Alignment
+    a_tgt: Alignment
+    s1: Shape
+    s2: Shape
+    C12: np.ndarray
+    fitted: np.ndarray
+    refined: np.ndarray | None
+    score: quality.Score | None
+
+
+def _half_turn_check(model: Model, tgt: Mesh, learned: _Learned, feats1, zoomout: bool,
+                     cache_dir, say) -> _Learned:
+    """`learned`, or the learned map with TGT half-turned about up where that keeps more
+    orientation and distorts less (see HALF_TURN_CHECK_BELOW)."""
+    a = learned.a_tgt
+    turned = Alignment(HALF_TURN @ a.rotation, a.confidence, a.method + "+half-turn")
+    s1 = learned.s1
+    s2_turned = model.prepare("TGT", tgt, turned, cache_dir)
+    C12, fitted, refined = model.match(s1, s2_turned, refine=zoomout, feats=(feats1, None))
+    kept = quality.score(learned.fitted if learned.refined is None else learned.refined,
+                         s1.mesh, learned.s2.mesh)
+    half = quality.score(fitted if refined is None else refined, s1.mesh, s2_turned.mesh)
+    better = half.orientation > kept.orientation and half.distortion < kept.distortion
+    say(f"  TGT frame confidence {a.confidence:.2f}: half turned about up, the learned map "
+        f"keeps orientation {half.orientation:.2f} against {kept.orientation:.2f}, "
+        f"distortion {half.distortion:.3f} against {kept.distortion:.3f}"
+        + (" -> turned" if better else " -> kept"))
+    if not better:
+        return dataclasses.replace(learned, score=kept)
+    return _Learned(learned.a_src, turned, s1, s2_turned, C12, fitted, refined, half)
+
+
+def _match_learned(src: Mesh, tgt: Mesh, model: Model, align_inputs: bool, rotation_src,
+                   rotation_tgt, zoomout: bool, cache_dir, intrinsic, seconds: dict,
+                   say) -> _Learned:
+    """Frames (automatic unless given or `align_inputs` is False), prepared shapes and the
+    learned maps; stage times into `seconds`."""
+    cfg = model.config
+    say(f"model: {model.label} (trained on {cfg.data.dataset}; inputs centred, unit area "
+        f"for the spectrum, area {cfg.data.net_area} for the network, as in training)")
+    t1 = time.perf_counter()
+    if align_inputs:
+        a_src = rotation_src or align.geometric_rotation(src)
+        a_tgt = rotation_tgt or align.align_to(tgt, src, a_src, model, "SRC",
+                                               cache_dir=cache_dir, intrinsic=intrinsic)
+    else:
+        a_src, a_tgt = rotation_src or IDENTITY, rotation_tgt or IDENTITY
+    for role, a in (("SRC", a_src), ("TGT", a_tgt)):
+        say(f"  {role} rotation ({a.method}, confidence {a.confidence:.2f}): "
+            f"{np.round(a.rotation, 3).tolist()}")
+    seconds["align"] = time.perf_counter() - t1
+    t1 = time.perf_counter()
+    s1 = model.prepare("SRC", src, a_src, cache_dir)
+    s2 = model.prepare("TGT", tgt, a_tgt, cache_dir)
+    seconds["spectrum"] = time.perf_counter() - t1
+    t1 = time.perf_counter()
+    feats = (model.features(s1), model.features(s2))
+    seconds["features"] = time.perf_counter() - t1
+    t1 = time.perf_counter()
+    C12, fitted, refined = model.match(s1, s2, refine=zoomout, feats=feats)
+    seconds["fmap"] = time.perf_counter() - t1
+    learned = _Learned(a_src, a_tgt, s1, s2, C12, fitted, refined, None)
+    if align_inputs and rotation_tgt is None and a_tgt.confidence < HALF_TURN_CHECK_BELOW:
+        t1 = time.perf_counter()
+        learned = _half_turn_check(model, tgt, learned, feats[0], zoomout, cache_dir, say)
+        seconds["half-turn check"] = time.perf_counter() - t1
+    return learned
+
+
 def match(src, tgt, method: str = "auto", model=None, align_inputs: bool = True,
           rotation_src: Alignment | None = None, rotation_tgt: Alignment | None = None,
           zoomout: bool = True, cache_dir=None, log=None) -> MatchResult:
@@ -155,61 +230,25 @@ def match(src, tgt, method: str = "auto", model=None, align_inputs: bool = True,
         a_src = a_tgt = IDENTITY
         shown_src, shown_tgt = src, tgt
     else:
-        model = resolve_model(model)
-        cfg = model.config
-        say(f"model: {model.label} (trained on {cfg.data.dataset}; inputs centred, unit area "
-            f"for the spectrum, area {cfg.data.net_area} for the network, as in training)")
-        t1 = time.perf_counter()
-        if align_inputs:
-            a_src = rotation_src or align.geometric_rotation(src)
-            a_tgt = rotation_tgt or align.align_to(tgt, src, a_src, model, "SRC",
-                                                   cache_dir=cache_dir,
-                                                   intrinsic=axiomatic.best)
-        else:
-            a_src, a_tgt = rotation_src or IDENTITY, rotation_tgt or IDENTITY
-        for role, a in (("SRC", a_src), ("TGT", a_tgt)):
-            say(f"  {role} rotation ({a.method}, confidence {a.confidence:.2f}): "
-                f"{np.round(a.rotation, 3).tolist()}")
-        seconds["align"] = time.perf_counter() - t1
-        t1 = time.perf_counter()
-        s1 = model.prepare("SRC", src, a_src, cache_dir)
-        s2 = model.prepare("TGT", tgt, a_tgt, cache_dir)
-        seconds["spectrum"] = time.perf_counter() - t1
-        t1 = time.perf_counter()
-        feats = (model.features(s1), model.features(s2))
-        seconds["features"] = time.perf_counter() - t1
-        t1 = time.perf_counter()
-        C12, fitted, refined = model.match(s1, s2, refine=zoomout, feats=feats)
-        seconds["fmap"] = time.perf_counter() - t1
-        if align_inputs and rotation_tgt is None and a_tgt.confidence < HALF_TURN_CHECK_BELOW:
-            t1 = time.perf_counter()
-            turned = Alignment(HALF_TURN @ a_tgt.rotation, a_tgt.confidence,
-                               a_tgt.method + "+half-turn")
-            s2_turned = model.prepare("TGT", tgt, turned, cache_dir)
-            other = model.match(s1, s2_turned, refine=zoomout, feats=(feats[0], None))
-            kept, half = (quality.score(p[2] if zoomout else p[1], s1.mesh, s.mesh)
-                          for p, s in (((C12, fitted, refined), s2), (other, s2_turned)))
-            better = (half.orientation > kept.orientation and half.distortion < kept.distortion)
-            say(f"  TGT frame confidence {a_tgt.confidence:.2f}: half turned about up, the "
-                f"learned map keeps orientation {half.orientation:.2f} against "
-                f"{kept.orientation:.2f}, distortion {half.distortion:.3f} against "
-                f"{kept.distortion:.3f}" + (" -> turned" if better else " -> kept"))
-            if better:
-                a_tgt, s2 = turned, s2_turned
-                C12, fitted, refined = other
-            seconds["half-turn check"] = time.perf_counter() - t1
-        shown_src, shown_tgt = s1.mesh, s2.mesh
+        learned = _match_learned(src, tgt, resolve_model(model), align_inputs, rotation_src,
+                                 rotation_tgt, zoomout, cache_dir,
+                                 axiomatic.best if axiomatic else None, seconds, say)
+        a_src, a_tgt = learned.a_src, learned.a_tgt
+        C12, fitted, refined = learned.C12, learned.fitted, learned.refined
+        shown_src, shown_tgt = learned.s1.mesh, learned.s2.mesh
         if method == "auto":
             t1 = time.perf_counter()
             candidates = {"learned": fitted if refined is None else refined,
                           "axiomatic": axiomatic.best}
-            chosen, scores = quality.choose(candidates, s1.mesh, s2.mesh)
+            scores = {"learned": learned.score or quality.score(candidates["learned"],
+                                                                shown_src, shown_tgt),
+                      "axiomatic": quality.score(axiomatic.best, shown_src, shown_tgt)}
+            method = quality.choose(scores)
             seconds["choose"] = time.perf_counter() - t1
             say("  " + "; ".join(f"{n}: orientation kept {sc.orientation:.2f}, distortion "
                                  f"{sc.distortion:.3f}" for n, sc in scores.items())
-                + f" -> {chosen}")
-            method = chosen
-            if chosen == "axiomatic":
+                + f" -> {method}")
+            if method == "axiomatic":
                 fitted, refined, C12 = axiomatic.p2p_21, axiomatic.p2p_21_zo, axiomatic.C12
     best = fitted if refined is None else refined
     seconds["total"] = time.perf_counter() - t0

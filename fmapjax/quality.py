@@ -96,11 +96,9 @@ def score(p2p_21: np.ndarray, mesh1: Mesh, mesh2: Mesh, samples: int = 100) -> S
                  geodesic_distortion(p2p_21, mesh1, mesh2, samples))
 
 
-def choose(candidates: dict[str, np.ndarray], mesh1: Mesh, mesh2: Mesh,
-           samples: int = 100) -> tuple[str, dict[str, Score]]:
-    """(name of the chosen candidate, {name: Score}) for candidate maps p2p_21 between
-    mesh1 and mesh2: the lowest distortion among the candidates that keep orientation (all
-    candidates if none does). Ties go to the first named."""
-    scores = {name: score(p2p, mesh1, mesh2, samples) for name, p2p in candidates.items()}
-    pool = [n for n in candidates if scores[n].keeps_orientation] or list(candidates)
-    return min(pool, key=lambda n: scores[n].distortion), scores
+def choose(scores: dict[str, Score]) -> str:
+    """The name of the chosen candidate among {name: `score` of its map p2p_21}: the lowest
+    distortion among the candidates that keep orientation (all if none does). Ties go to
+    the first named."""
+    pool = [n for n in scores if scores[n].keeps_orientation] or list(scores)
+    return min(pool, key=lambda n: scores[n].distortion)

@@ -129,3 +129,25 @@ def test_a_pairs_file_gives_the_maps_of_one_run_each(limb_files, tiny_model, tmp
     assert "pairs.txt:2: expected 'SRC TGT'" in capsys.readouterr().err
     assert cli.main(common + ["--pairs", str(listing), str(src), "--out", str(tmp_path)]) == 2
     assert "give no SRC or TGT" in capsys.readouterr().err
+
+
+def test_a_remeshed_copy_maps_onto_its_original(data_root, shared_cache):
+    # A user's scan of the same body triangulated otherwise: FAUST_r tr_reg_080 against its
+    # copy decimated to 4000 faces and refined twice on one side (16x denser there), in
+    # the same frame. Ground truth: each copy vertex's nearest original vertex.
+    from fmapjax import geodesics, mesh as M, remesh
+    from fmapjax.data import datasets
+
+    src = datasets.load_shape("FAUST_r", "tr_reg_080", data_root)
+    copy = remesh.anisotropic(src, 4000, axis=0, times=2)
+    assert remesh.density_ratio(copy) > 8
+    result = fmapjax.match(src, copy, cache_dir=shared_cache)
+    rows = np.random.default_rng(0).choice(copy.n_vertices, 400, replace=False)
+    truth = remesh.nearest_vertices(copy.vertices[rows], src.vertices)
+    dist = geodesics.source_rows(M.normalise(src), truth)  # (400, n) on unit-area SRC
+    error = 100 * dist[np.arange(len(rows)), result.p2p_21[rows]].mean()
+    assert error < ERROR_ON_A_REMESHED_COPY, (error, result.method)
+
+
+# measured 2026-12-17 (docs/RESULTS.md); a map flipped left-right scores > 20
+ERROR_ON_A_REMESHED_COPY = 3.0

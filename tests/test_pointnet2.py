@@ -321,6 +321,7 @@ def test_surface_features_see_the_surface_rather_than_the_vertex_list():
     vertex_gap = _varying_gap(by_vertex[1], by_vertex[0][gt])
     area_gap = _varying_gap(by_area[1], by_area[0][gt])
     assert area_gap < 0.8 * vertex_gap, (area_gap, vertex_gap)
+    assert area_gap < 0.45, area_gap  # the bound a re-triangulation may move them by
 
 
 def test_regularised_inference_solve_beats_lstsq(limb_pair):

@@ -17,7 +17,8 @@ def test_a_left_right_flip_is_an_isometry_that_reverses_orientation_and_is_not_c
     assert quality.orientation_share(mirror, s, s) < 0.05
     d_same, d_mirror = (quality.geodesic_distortion(p, s, s) for p in (same, mirror))
     assert d_same == 0.0 and d_mirror < 0.05
-    chosen, scores = quality.choose({"flipped": mirror, "right": same}, s, s)
+    scores = {n: quality.score(p, s, s) for n, p in (("flipped", mirror), ("right", same))}
+    chosen = quality.choose(scores)
     assert chosen == "right" and not scores["flipped"].keeps_orientation
 
 
@@ -32,5 +33,5 @@ def test_distortion_sees_a_map_that_is_right_on_one_part_only(limb_pair):
     # measured 0.073 (two triangulations' Dijkstra metrics differ) and 0.261
     assert good < 0.1 and bad > 3 * good, (good, bad)
     assert quality.orientation_share(gt, m1, m2) > 0.95  # the true map keeps orientation
-    chosen, _ = quality.choose({"half": half, "true": gt}, m1, m2)
+    chosen = quality.choose({n: quality.score(p, m1, m2) for n, p in (("half", half), ("true", gt))})
     assert chosen == "true"
