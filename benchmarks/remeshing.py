@@ -45,6 +45,7 @@ import numpy as np  # noqa: E402
 
 from fmapjax import evaluate, geodesics, matching, mesh as M, model as MD, remesh  # noqa: E402
 from fmapjax.data import datasets as D  # noqa: E402
+from fmapjax.errors import MeshError  # noqa: E402
 from fmapjax.frames import IDENTITY, rotation_angle  # noqa: E402
 
 root = common.data_root()
@@ -127,7 +128,11 @@ def match_table():
             dist1 = geodesics.source_rows(M.normalise(src), vts1)
             frame_of_original = None
             for v in args.variants:
-                copy, clean = variant(v, tgt, 0)
+                try:
+                    copy, clean = variant(v, tgt, 0)
+                except MeshError as exc:
+                    print(f"| {dataset} {src_name}→{tgt_name} | {v} | skipped: {exc} |")
+                    continue
                 corr2 = remesh.nearest_vertices(tgt.vertices[vts2], clean)
                 t = time.perf_counter()
                 r = matching.match(src, copy, model=model)
@@ -145,6 +150,8 @@ def match_table():
                        "tgt_frame": f"{r.alignment_tgt.method} {r.alignment_tgt.confidence:.2f}",
                        "frame_vs_original": turn, "seconds": round(wall, 1)}
                 rows.append(row)
+                if args.out:  # as it goes: a later failure keeps what was measured
+                    Path(args.out).write_text(json.dumps(rows, indent=1))
                 print(f"| {dataset} {src_name}→{tgt_name} | {v} | {copy.n_vertices} | "
                       f"{err['default']:.2f} | {err['learned']:.2f} | {err['axiomatic']:.2f} | "
                       f"{r.method} | {row['tgt_frame']} | {turn:.1f} | {wall:.0f} |", flush=True)
@@ -155,6 +162,8 @@ def match_table():
                         and r["variant"] == "original"] or [np.nan])
         for v in args.variants:
             sel = [r for r in rows if r["dataset"] == dataset and r["variant"] == v]
+            if not sel:
+                continue
             mean = {k: np.mean([r[k] for r in sel]) for k in ("default", "learned", "axiomatic")}
             worst = max(r["default"] for r in sel)
             print(f"| {dataset} | {v} | {mean['default']:.2f} ({worst:.2f}) | "

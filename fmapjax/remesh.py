@@ -11,8 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from fmapjax.errors import InputError
-from fmapjax.mesh import Mesh, area, face_areas, validate
+from fmapjax.errors import InputError, MeshError
+from fmapjax.mesh import Mesh, area, face_areas, nonmanifold_edge_count, validate
 
 
 def _edge_keys(faces: np.ndarray, n: int) -> np.ndarray:
@@ -141,6 +141,9 @@ def anisotropic(mesh: Mesh, coarse_faces: int, axis: int = 0, times: int = 2) ->
 
     V, F, _, _ = igl.decimate(mesh.vertices.astype(np.float64), mesh.faces.astype(np.int64),
                               int(coarse_faces))
+    if len(F) == 0:  # libigl gives up on non-manifold edges, and says nothing
+        raise MeshError(f"{mesh.name or 'mesh'}: libigl's decimation failed "
+                        f"({nonmanifold_edge_count(mesh.faces)} non-manifold edges)")
     out = validate(V, F, name=f"anisotropic({coarse_faces})")
     cut = np.median(out.vertices[:, axis])
     for _ in range(times):

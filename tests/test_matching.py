@@ -144,10 +144,11 @@ def test_a_remeshed_copy_maps_onto_its_original(data_root, shared_cache):
     result = fmapjax.match(src, copy, cache_dir=shared_cache)
     rows = np.random.default_rng(0).choice(copy.n_vertices, 400, replace=False)
     truth = remesh.nearest_vertices(copy.vertices[rows], src.vertices)
-    dist = geodesics.source_rows(M.normalise(src), truth)  # (400, n) on unit-area SRC
-    error = 100 * dist[np.arange(len(rows)), result.p2p_21[rows]].mean()
+    dist = geodesics.source_rows(M.normalise(src), truth)  # rows `truth`, on unit-area SRC
+    error = 100 * dist[truth, result.p2p_21[rows]].mean()
     assert error < ERROR_ON_A_REMESHED_COPY, (error, result.method)
 
 
-# measured 2026-12-17 (docs/RESULTS.md); a map flipped left-right scores > 20
-ERROR_ON_A_REMESHED_COPY = 3.0
+# measured 0.76 (axiomatic kept; learned 0.81), 2026-12-17; a map flipped left-right
+# scores > 20
+ERROR_ON_A_REMESHED_COPY = 2.0
