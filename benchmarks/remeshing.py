@@ -58,9 +58,9 @@ def variant(name: str, mesh: M.Mesh, seed: int) -> tuple[M.Mesh, np.ndarray]:
     if name == "original":
         out = mesh
     elif name == "anisotropic":  # 4000 faces, then one side refined twice: 16x denser there
-        out = remesh.anisotropic(mesh, 4000, axis=0, times=2)
+        out = remesh.anisotropic(remesh.manifold(mesh), 4000, axis=0, times=2)
     elif name.startswith("iso"):
-        out = remesh.isotropic(mesh, int(name[3:-1]) * 1000)
+        out = remesh.isotropic(remesh.manifold(mesh), int(name[3:-1]) * 1000)
     elif name == "flips":
         out = remesh.flip_edges(mesh, 0.3, rng)
     else:  # noise: 10% of the mean edge length, the rows unchanged

@@ -12,7 +12,8 @@ from __future__ import annotations
 import numpy as np
 
 from fmapjax.errors import InputError, MeshError
-from fmapjax.mesh import Mesh, area, face_areas, nonmanifold_edge_count, validate
+from fmapjax.mesh import (Mesh, area, face_areas, largest_component, nonmanifold_edge_count,
+                          validate)
 
 
 def _edge_keys(faces: np.ndarray, n: int) -> np.ndarray:
@@ -106,6 +107,21 @@ def flip_edges(mesh: Mesh, fraction: float, rng: np.random.Generator,
     return validate(v, faces, name="flip_edges")
 
 
+def manifold(mesh: Mesh) -> Mesh:
+    """`mesh` without the faces at its non-manifold edges (edges of more than two faces),
+    then its largest piece: what the remeshers need (scans and SCAPE_a have a few such
+    edges). The vertices keep their order (`kept` maps them to `mesh`'s rows); `mesh`
+    itself when there is no such edge."""
+    if nonmanifold_edge_count(mesh.faces) == 0:
+        return mesh
+    n = mesh.n_vertices
+    keys = _edge_keys(mesh.faces, n)
+    unique, inverse, counts = np.unique(keys, return_inverse=True, return_counts=True)
+    bad = (counts[inverse.reshape(keys.shape)] > 2).any(1)
+    kept = validate(mesh.vertices, mesh.faces[~bad], name=mesh.name)
+    return largest_component(kept)[0]
+
+
 def mean_edge_length(mesh: Mesh) -> float:
     v, f = mesh.vertices, mesh.faces
     return float(np.linalg.norm(v[f] - v[np.roll(f, -1, axis=1)], axis=2).mean())
@@ -128,8 +144,12 @@ def isotropic(mesh: Mesh, n_vertices: int, iterations: int = 10) -> Mesh:
                          "(or the fmapjax[bench] extra)") from None
     # an equilateral mesh of edge h has about 2n faces of area sqrt(3)/4 h^2
     h = float(np.sqrt(2 * area(mesh) / (np.sqrt(3) * n_vertices)))
-    V, F = gpytoolbox.remesh_botsch(mesh.vertices.astype(np.float64),
-                                    mesh.faces.astype(np.int32), iterations, h, True)
+    try:
+        V, F = gpytoolbox.remesh_botsch(mesh.vertices.astype(np.float64),
+                                        mesh.faces.astype(np.int32), iterations, h, True)
+    except ValueError as exc:  # e.g. "Input mesh is non-manifold."
+        raise MeshError(f"{mesh.name or 'mesh'}: gpytoolbox's remesher failed ({exc}); "
+                        "remesh.manifold(mesh) drops the faces at non-manifold edges") from None
     return validate(V, F, name=f"isotropic({n_vertices})")
 
 

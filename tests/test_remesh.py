@@ -68,3 +68,15 @@ def test_nearest_vertices_reads_points_back_on_a_copy(limb):
     fine = remesh.refine(limb, np.ones(len(limb.faces), bool))
     rows = remesh.nearest_vertices(limb.vertices, fine.vertices)
     np.testing.assert_array_equal(rows, np.arange(limb.n_vertices))  # originals kept their rows
+
+
+def test_manifold_drops_the_faces_at_a_shared_edge(limb):
+    a, b = limb.faces[0, :2]
+    fin = M.validate(np.concatenate([limb.vertices, [limb.vertices[a] * 1.3]]),
+                     np.concatenate([limb.faces, [[b, a, limb.n_vertices]]]))
+    assert M.nonmanifold_edge_count(fin.faces) == 1
+    fixed = remesh.manifold(fin)
+    assert M.nonmanifold_edge_count(fixed.faces) == 0
+    assert len(fixed.faces) == len(limb.faces) - 2  # the edge's three faces, less the fin's
+    assert fixed.n_vertices == limb.n_vertices  # the fin's tip went with it
+    assert remesh.manifold(limb) is limb
