@@ -223,7 +223,6 @@ def test_bucketed_maps_equal_the_unpadded_ones_and_share_one_compile():
     assert [fmap.bucket(n) for n in (5, 1000, 1003, 1024, 5000, 5002)] == [
         5, 1024, 1024, 1024, 5120, 5120]
     rng = np.random.default_rng(0)
-    compiled = zoomout._zoomout._cache_size()
     for n1, n2 in ((1000, 1003), (1003, 1000)):
         e1, e2 = rng.normal(size=(n1, 12)), rng.normal(size=(n2, 12))
         C = np.eye(8) + 0.1 * rng.normal(size=(8, 8))
@@ -242,4 +241,4 @@ def test_bucketed_maps_equal_the_unpadded_ones_and_share_one_compile():
         q = ((e2[:, None, :12] - (e1[:, :12] @ ref.T)[None]) ** 2).sum(-1).argmin(1)
         assert pz.shape == (n2,) and (np.asarray(pz) == q).mean() > 0.99
         np.testing.assert_allclose(np.asarray(Cz), ref, atol=1e-3)
-    assert zoomout._zoomout._cache_size() == compiled + 1
+    assert zoomout._zoomout._cache_size() == 1
