@@ -2,10 +2,8 @@
 
 From C12 (k0, k0), alternate p2p_21 = nearest neighbours of evecs2[:, :k] among
 evecs1[:, :k] C12ᵀ, and C12 = evecs_trans2[:k'] evecs1[p2p_21, :k'], with k' = k + step,
-up to k_final. One `jit` per (bucket of n1, bucket of n2, k0, k_final, step): the rows
-are padded to `fmap.bucket` sizes (padded rows of shape 1 are never matched, those of
-shape 2 carry no mass), and the loop is unrolled over the static sizes, so each step
-runs at its own k without masking.
+up to k_final. One `jit` per (n1, n2, k0, k_final, step): the loop is unrolled over the
+static sizes, so each step runs at its own size without masking.
 """
 
 from __future__ import annotations
@@ -15,14 +13,14 @@ import functools
 import jax
 
 from fmapjax.errors import InputError
-from fmapjax.fmap import bucket, check_finite, default_chunk, from_p2p, nn_query, pad_rows
+from fmapjax.fmap import check_finite, default_chunk, from_p2p, nn_query
 
 
 @functools.partial(jax.jit, static_argnames=("k_final", "step", "chunk"))
-def _zoomout(C12, evecs1, evecs2, evecs_trans2, n1, k_final, step, chunk):
+def _zoomout(C12, evecs1, evecs2, evecs_trans2, k_final, step, chunk):
     k = C12.shape[0]
     while True:
-        p2p_21 = nn_query(evecs1[:, :k] @ C12.T, evecs2[:, :k], chunk=chunk, n_valid=n1)
+        p2p_21 = nn_query(evecs1[:, :k] @ C12.T, evecs2[:, :k], chunk=chunk)
         if k >= k_final:
             return C12, p2p_21
         k = min(k + step, k_final)
@@ -45,9 +43,5 @@ def zoomout(C12: jax.Array, evecs1: jax.Array, evecs2: jax.Array, evecs_trans2: 
     if min(evecs1.shape[1], evecs2.shape[1], evecs_trans2.shape[0]) < k_final:
         raise InputError(f"k_final={k_final} is larger than the bases "
                          f"({evecs1.shape[1]}, {evecs2.shape[1]} eigenvectors)")
-    n1, n2 = evecs1.shape[0], evecs2.shape[0]
-    e1, e2 = pad_rows(evecs1, bucket(n1)), pad_rows(evecs2, bucket(n2))
-    et2 = pad_rows(evecs_trans2, bucket(n2), axis=1)
-    C12, p2p_21 = _zoomout(C12, e1, e2, et2, n1, k_final=k_final, step=step,
-                           chunk=default_chunk(e1.shape[0]))
-    return C12, p2p_21[:n2]
+    return _zoomout(C12, evecs1, evecs2, evecs_trans2, k_final=k_final, step=step,
+                    chunk=default_chunk(evecs1.shape[0]))

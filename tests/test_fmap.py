@@ -213,32 +213,3 @@ def test_penalised_solve_is_scale_free_and_reduces_to_its_parts(rng):
         assert float(jnp.abs(C - fmap.solve(A, B)).max()) > 1e-3
         with pytest.raises(InputError, match="mask='cotan'"):
             fmap.solve_penalised(A, B, ev1, ev2, "cotan")
-
-
-def test_bucketed_maps_equal_the_unpadded_ones_and_share_one_compile():
-    # Rows padded to `bucket` sizes: the same p2p_21 as a direct nearest-neighbour search,
-    # and meshes of 1000 and 1003 vertices use one compiled ZoomOut.
-    from fmapjax import zoomout
-
-    assert [fmap.bucket(n) for n in (5, 1000, 1003, 1024, 5000, 5002)] == [
-        5, 1024, 1024, 1024, 5120, 5120]
-    rng = np.random.default_rng(0)
-    for n1, n2 in ((1000, 1003), (1003, 1000)):
-        e1, e2 = rng.normal(size=(n1, 12)), rng.normal(size=(n2, 12))
-        C = np.eye(8) + 0.1 * rng.normal(size=(8, 8))
-        p2p = np.asarray(fmap.to_p2p(jnp.asarray(C), jnp.asarray(e1), jnp.asarray(e2)))
-        emb = e1[:, :8] @ C.T
-        direct = ((e2[:, None, :8] - emb[None]) ** 2).sum(-1).argmin(1)
-        assert p2p.shape == (n2,) and (p2p == direct).mean() > 0.999  # float32 near-ties
-        assert p2p.max() < n1  # a padded row is never matched
-        et2 = (e2 / n2).T
-        Cz, pz = zoomout.zoomout(jnp.asarray(C), jnp.asarray(e1), jnp.asarray(e2),
-                                 jnp.asarray(et2), 12, 2)
-        ref = C
-        for k in (10, 12):  # the plain algorithm, unpadded, in NumPy
-            q = ((e2[:, None, :k - 2] - (e1[:, :k - 2] @ ref.T)[None]) ** 2).sum(-1).argmin(1)
-            ref = et2[:k] @ e1[q, :k]
-        q = ((e2[:, None, :12] - (e1[:, :12] @ ref.T)[None]) ** 2).sum(-1).argmin(1)
-        assert pz.shape == (n2,) and (np.asarray(pz) == q).mean() > 0.99
-        np.testing.assert_allclose(np.asarray(Cz), ref, atol=1e-3)
-    assert zoomout._zoomout._cache_size() == 1
