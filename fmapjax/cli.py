@@ -146,9 +146,10 @@ def _match(args) -> int:
     if args.method != "axiomatic" and (args.checkpoint or pretrained.available()):
         model = matching.resolve_model(args.checkpoint)
     for src, tgt, out in jobs:
-        if src not in meshes:
-            meshes[src] = read_mesh(src)
-        result = matching.match(meshes[src], tgt, args.method, model,
+        for path in (src, tgt):
+            if path not in meshes:
+                meshes[path] = read_mesh(path)
+        result = matching.match(meshes[src], meshes[tgt], args.method, model,
                                 align_inputs=not args.no_align, rotation_src=rotations[0],
                                 rotation_tgt=rotations[1], zoomout=args.zoomout,
                                 cache_dir=_cache(args), log=print)

@@ -39,12 +39,12 @@ def refine(mesh: Mesh, selected: np.ndarray) -> Mesh:
         if not grow.any():
             break
         split[inverse[grow].ravel()] = True
+    # count: split edges per face, as the loop left it
     mid_row = np.full(len(unique), -1)
     mid_row[split] = n + np.arange(split.sum())
     ends = np.stack([unique // n, unique % n], 1)[split]
     vertices = np.concatenate([mesh.vertices, mesh.vertices[ends].mean(1)])
     mids = mid_row[inverse]  # (m, 3): midpoint of edge (0,1), (1,2), (2,0), or -1
-    count = split[inverse].sum(1)
     out = [faces[count == 0]]
     red = count == 3
     a, b, c = faces[red].T
@@ -116,7 +116,7 @@ def manifold(mesh: Mesh) -> Mesh:
         return mesh
     n = mesh.n_vertices
     keys = _edge_keys(mesh.faces, n)
-    unique, inverse, counts = np.unique(keys, return_inverse=True, return_counts=True)
+    _, inverse, counts = np.unique(keys, return_inverse=True, return_counts=True)
     bad = (counts[inverse.reshape(keys.shape)] > 2).any(1)
     kept = validate(mesh.vertices, mesh.faces[~bad], name=mesh.name)
     return largest_component(kept)[0]
