@@ -112,19 +112,32 @@ def geometric_rotation(mesh: Mesh) -> Alignment:
 # Relative: intrinsic matching to a reference, then a robust rigid fit
 
 
-def robust_kabsch(src: np.ndarray, dst: np.ndarray, keep: float = 0.5, iterations: int = 5):
-    """Kabsch refit on the `keep` fraction of pairs with the smallest residuals, repeated.
-    Returns (R, share of pairs within 10% of the shape's size after the fit)."""
-    R = kabsch(src, dst)
-    a = src - src.mean(0)
-    b = dst - dst.mean(0)
+def weighted_quantile(x: np.ndarray, w: np.ndarray, q: float) -> float:
+    """The value below which the share `q` of the total weight w (n,) of x (n,) lies."""
+    order = np.argsort(x)
+    cum = np.cumsum(w[order])
+    return float(x[order][min(np.searchsorted(cum, q * cum[-1]), len(x) - 1)])
+
+
+def robust_kabsch(src: np.ndarray, dst: np.ndarray, keep: float = 0.5, iterations: int = 5,
+                  weights: np.ndarray | None = None):
+    """Kabsch refit on the `keep` share (by weight) of pairs with the smallest residuals,
+    repeated. src, dst (n, 3); weights (n,) or None (equal): with the source's vertex areas
+    (`vertex_weights`) the fit is one of surfaces, not of vertex lists, so a mesh dense on
+    one side does not pull it. Returns (R, weighted share of pairs within 10% of the
+    shape's size after the fit)."""
+    w = np.ones(len(src)) if weights is None else np.asarray(weights, dtype=np.float64)
+    w = w / w.sum()
+    R = kabsch(src, dst, w)
+    a = src - (w[:, None] * src).sum(0)
+    b = dst - (w[:, None] * dst).sum(0)
     for _ in range(iterations):
         res = np.linalg.norm(a @ R.T - b, axis=1)
-        inliers = res <= np.quantile(res, keep)
-        R = kabsch(src[inliers], dst[inliers])
-    size = np.sqrt((b ** 2).sum(1).mean())
+        inliers = res <= weighted_quantile(res, w, keep)
+        R = kabsch(src[inliers], dst[inliers], w[inliers])
+    size = np.sqrt((w * (b ** 2).sum(1)).sum())
     res = np.linalg.norm(a @ R.T - b, axis=1)
-    return R, float((res < 0.1 * size).mean())
+    return R, float(w[res < 0.1 * size].sum())
 
 
 def reference_rotation(mesh: Mesh, reference: Mesh, reference_alignment: Alignment = IDENTITY,
@@ -143,12 +156,12 @@ def reference_rotation(mesh: Mesh, reference: Mesh, reference_alignment: Alignme
     p2p = intrinsic
     if p2p is None:  # mesh's vertex i ↔ ref's vertex p2p[i]
         p2p = match_axiomatic(ref, mesh, config or AxiomaticConfig(), cache_dir=cache_dir).best
-    R, inlier_share = robust_kabsch(mesh.vertices, ref.vertices[p2p])
+    w = vertex_weights(mesh)
+    R, inlier_share = robust_kabsch(mesh.vertices, ref.vertices[p2p], weights=w)
     method = f"reference:{name}"
     if resolve_facing:
         # A left–right flipped map (the symmetric flip intrinsic maps are prone to) fits
         # best as a half turn about the up axis: the feet decide which way is forward.
-        w = vertex_weights(mesh)
         x = (mesh.vertices - (w[:, None] * mesh.vertices).sum(0)) @ R.T
         if toe_offset(x, w, np.array([0.0, 1, 0]), np.array([0.0, 0, 1])) < 0:
             R = HALF_TURN @ R
@@ -177,6 +190,7 @@ def learned_rotation(mesh: Mesh, alignment: Alignment, reference: Mesh,
     ref = model.prepare(name, reference, reference_alignment, cache_dir, zoomout_k)
     A_ref = model.projection(ref)
     start = model.prepare("shape", mesh, alignment, cache_dir, zoomout_k)  # decomposed once
+    weights = vertex_weights(start.mesh)  # a fit of surfaces, not of vertex lists
 
     def project(a: Alignment):
         shape = turned(start, a.rotation @ alignment.rotation.T)
@@ -190,7 +204,7 @@ def learned_rotation(mesh: Mesh, alignment: Alignment, reference: Mesh,
         for _ in range(iterations):
             shape, A = project(a)
             p2p = match_projections(A_ref, ref, A, shape, options, zoomout_k)[2]
-            R = kabsch(shape.mesh.vertices, ref.mesh.vertices[p2p])
+            R = kabsch(shape.mesh.vertices, ref.mesh.vertices[p2p], weights)
             a = Alignment(R @ a.rotation, a.confidence, a.method)
         return a, energy_at(a)
 
@@ -255,10 +269,14 @@ def learned_consensus_rotation(mesh: Mesh, references: list[tuple[str, Mesh, Ali
     return Alignment(R, float(np.clip(confidence, 0.0, 1.0)), f"learned-consensus:{names}")
 
 
-def map_disagreement(p2p_a: np.ndarray, p2p_b: np.ndarray, target_vertices: np.ndarray) -> float:
+def map_disagreement(p2p_a: np.ndarray, p2p_b: np.ndarray, target_vertices: np.ndarray,
+                     weights: np.ndarray | None = None) -> float:
     """Mean distance between where two maps send each vertex: p2p_a, p2p_b (n,) 0-based,
-    both from one shape to the same target; target_vertices (m, 3), in the target's units."""
-    return float(np.linalg.norm(target_vertices[p2p_a] - target_vertices[p2p_b], axis=1).mean())
+    both from one shape to the same target; target_vertices (m, 3), in the target's units;
+    weights (n,) the shape's vertex areas (`vertex_weights`: a mean over its surface) or
+    None (over its vertices)."""
+    gap = np.linalg.norm(target_vertices[p2p_a] - target_vertices[p2p_b], axis=1)
+    return float(np.average(gap, weights=weights))
 
 
 def agreement_rotation(mesh: Mesh, alignment: Alignment,
@@ -293,6 +311,7 @@ def agreement_rotation(mesh: Mesh, alignment: Alignment,
     refs = [model.prepare(name, ref, a, cache_dir, zoomout_k) for name, ref, a in references]
     A_refs = [model.projection(r) for r in refs]
     start = model.prepare("shape", mesh, alignment, cache_dir, zoomout_k)
+    weights = vertex_weights(start.mesh)
     if intrinsic is None:
         intrinsic = [match_axiomatic(r.mesh, start.mesh, cache_dir=cache_dir).best for r in refs]
     n = int(span // step)
@@ -303,7 +322,7 @@ def agreement_rotation(mesh: Mesh, alignment: Alignment,
         A = model.projection(shape)
         curve.append(np.mean([
             map_disagreement(match_projections(A_ref, r, A, shape, model.config.eval,
-                                               zoomout_k)[2], x, r.mesh.vertices)
+                                               zoomout_k)[2], x, r.mesh.vertices, weights)
             for A_ref, r, x in zip(A_refs, refs, intrinsic)]))
     curve = np.array(curve)
     table = np.stack([yaws, curve], axis=1)

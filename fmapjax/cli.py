@@ -256,8 +256,15 @@ def _train(args) -> int:
 
     if args.devices is not None:
         args.set = [*(args.set or []), f"train.devices={args.devices}"]
+    if args.coordinator or args.processes is not None or args.process_id is not None:
+        train.join_processes(args.coordinator, args.processes, args.process_id)
+    import jax
+
+    primary = jax.process_index() == 0
     cfg = _config(args)
-    run_dir = _writable_folder(Path(args.run_dir or Path("runs") / cfg.name), "--run-dir")
+    run_dir = Path(args.run_dir or Path("runs") / cfg.name)
+    if primary:
+        run_dir = _writable_folder(run_dir, "--run-dir")
     if cfg.task == "partial":
         shapes = _partial_pairs(cfg, "train", args)
     else:
@@ -267,12 +274,17 @@ def _train(args) -> int:
     if extras:  # the loss table's geodesic or supervised terms
         shapes = prepare.with_extras(shapes, extras, cfg.data.dataset, args.data_root,
                                      _cache(args), _progress("+".join(extras)))
+    if not primary:  # process 0 writes the run folder's files and reports
+        train.fit(cfg, shapes, run_dir, progress=False)
+        return 0
     if cfg.data.alignment == "file" and cfg.task == "full":  # keep the rotations the model was trained with
         import shutil
 
         shutil.copyfile(prepare.alignment_file(cfg.data.dataset), run_dir / "alignments.json")
+    where = (f" ({jax.process_count()} processes, {jax.device_count()} devices)"
+             if jax.process_count() > 1 else "")
     print(f"training {cfg.name} on {len(shapes)} {cfg.data.dataset} shapes "
-          f"({cfg.data.split}) into {run_dir}")
+          f"({cfg.data.split}) into {run_dir}{where}")
     state = train.fit(cfg, shapes, run_dir, progress=True)
     print(f"done: step {int(state.step)}; checkpoints in {run_dir / 'checkpoints'}")
     return 0
@@ -503,6 +515,15 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--devices", type=int, default=None, metavar="N",
                    help="split each batch over N devices (data parallel; train.devices; a "
                         "run resumes on any count)")
+    t.add_argument("--coordinator", default=None, metavar="HOST:PORT",
+                   help="several processes or hosts (jax.distributed): process 0's address "
+                        "(else $JAX_COORDINATOR_ADDRESS); each batch is split over every "
+                        "process's devices and process 0 writes the run folder")
+    t.add_argument("--processes", type=int, default=None, metavar="P",
+                   help="with --coordinator: the number of processes (else $FMAPJAX_PROCESSES)")
+    t.add_argument("--process-id", type=int, default=None, metavar="I",
+                   help="with --coordinator: this process's index, 0..P-1 "
+                        "(else $FMAPJAX_PROCESS_ID)")
     data_args(t)
     t.set_defaults(run=_train)
 

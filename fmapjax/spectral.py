@@ -127,8 +127,10 @@ def default_cache_dir() -> Path:
 def mesh_key(mesh: Mesh, *extra) -> str:
     """Hex digest of what intrinsic quantities (spectra, geodesics) depend on: the
     connectivity and the edge lengths, and any settings in `extra`. Lengths are read to
-    ~1e-9 of their mean, so a rigidly moved copy (turned, shifted) has the same key: the
-    matcher decomposes each input once however many frames it tries."""
+    ~1e-9 of their mean, so a shifted or turned copy mostly has the same key; but a turn's
+    rounding moves a length across a step often enough (2 of 15,000 edges on FAUST_r's
+    tr_reg_090 under its automatic frame) that callers key a mesh as given, before turning
+    it (`prepare.prepare_shape`; `prepare.turned` for the frames a search tries)."""
     v = np.asarray(mesh.vertices, dtype=np.float64)
     f = np.ascontiguousarray(mesh.faces, dtype=np.int64)
     lengths = np.linalg.norm(v[f] - v[np.roll(f, -1, axis=1)], axis=2)

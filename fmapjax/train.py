@@ -9,6 +9,7 @@ A batch is a dict of arrays, B pairs of N sampled points each:
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 from typing import Any, Callable
@@ -141,6 +142,72 @@ def replicated_sharding(mesh: Mesh) -> NamedSharding:
     return NamedSharding(mesh, P())
 
 
+def replicate(tree, mesh: Mesh):
+    """`tree` (params, optimiser state) as global arrays held whole by every device of
+    `mesh`, across processes too: each process passes the same values."""
+    sharding = replicated_sharding(mesh)
+    return jax.tree_util.tree_map(lambda a: jax.make_array_from_callback(
+        np.shape(a), sharding, lambda idx, a=np.asarray(a): a[idx]), tree)
+
+
+def shard_batch(batch: dict, mesh: Mesh) -> dict:
+    """`batch` (arrays with the pairs first) as global arrays split along the pairs over
+    `mesh`. Every process passes the whole batch (batches depend only on (seed, step), so
+    each process draws the same one) and keeps its own devices' share."""
+    sharding = NamedSharding(mesh, P(DATA_AXIS))
+    return {key: jax.make_array_from_callback(np.shape(v), sharding,
+                                              lambda idx, v=np.asarray(v): v[idx])
+            for key, v in batch.items()}
+
+
+def join_processes(coordinator: str | None = None, processes: int | None = None,
+                   process_id: int | None = None) -> None:
+    """Join a multi-process (multi-host) run by `jax.distributed.initialize`: the
+    coordinator's HOST:PORT (process 0's machine), the number of processes and this one's
+    index, 0-based. Left None, they are read from JAX_COORDINATOR_ADDRESS,
+    FMAPJAX_PROCESSES and FMAPJAX_PROCESS_ID, else left to JAX's cluster detection
+    (SLURM, Open MPI, Kubernetes). Call before anything else uses JAX. On CPUs the
+    collectives go through gloo."""
+    import os
+
+    def number(value, name):
+        if value is None or value == "":
+            return None
+        try:
+            return int(value)
+        except ValueError:
+            raise InputError(f"{name}={value!r}: give a whole number") from None
+
+    processes = number(processes if processes is not None
+                       else os.environ.get("FMAPJAX_PROCESSES"), "processes")
+    process_id = number(process_id if process_id is not None
+                        else os.environ.get("FMAPJAX_PROCESS_ID"), "process id")
+    if processes is not None and processes < 1:
+        raise InputError(f"processes={processes}: give at least 1")
+    if process_id is not None and processes is not None and not 0 <= process_id < processes:
+        raise InputError(f"process id {process_id}: use 0..{processes - 1}")
+    jax.config.update("jax_cpu_collectives_implementation", "gloo")
+    jax.distributed.initialize(coordinator, processes, process_id)
+
+
+def mesh_for(devices: int, batch: int) -> Mesh | None:
+    """The data mesh a run of `train.devices` = `devices` and `train.batch` = `batch`
+    trains on: None for one device in one process; under several processes, every
+    process's devices (`devices` 1 or their total count)."""
+    if jax.process_count() > 1:
+        total = jax.device_count()
+        if devices not in (1, total):
+            raise InputError(f"train.devices={devices}: a run of {jax.process_count()} "
+                             f"processes trains on all their {total} devices")
+        devices = total
+    if devices == 1:
+        return None
+    if batch % devices:
+        raise InputError(f"train.batch={batch} does not split over "
+                         f"train.devices={devices}: use a multiple")
+    return data_mesh(devices)
+
+
 @functools.lru_cache(maxsize=8)
 def _adapt_step(net: PointNet2Config, weights: losses.LossWeights, lr: float, solver: str,
                 alpha: float):
@@ -202,16 +269,13 @@ def fit(config, shapes, run_dir, progress: bool = True, stop_after: int | None =
     from fmapjax.data.prepare import sample_batch, sample_partial_batch
 
     run_dir = Path(run_dir).resolve()
-    run_dir.mkdir(parents=True, exist_ok=True)
-    (run_dir / "config.json").write_text(json.dumps(to_dict(config), indent=1))
     opt, data = config.train, config.data
+    mesh = mesh_for(opt.devices, opt.batch)
+    primary = jax.process_index() == 0  # writes the config, the log and the progress
+    if primary:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        (run_dir / "config.json").write_text(json.dumps(to_dict(config), indent=1))
     tx = optimizer(opt) if tx is None else tx
-    mesh = None
-    if opt.devices > 1:
-        if opt.batch % opt.devices:
-            raise InputError(f"train.batch={opt.batch} does not split over "
-                             f"train.devices={opt.devices}: use a multiple")
-        mesh = data_mesh(opt.devices)
     state = init_state(config.net, tx, jax.random.PRNGKey(opt.seed), data.n_points)
     manager = ocp.CheckpointManager(run_dir / "checkpoints",
                                     options=ocp.CheckpointManagerOptions(
@@ -220,9 +284,9 @@ def fit(config, shapes, run_dir, progress: bool = True, stop_after: int | None =
     if start:  # the checkpoint holds one copy, whatever the device count it was saved on
         state = manager.restore(start, args=ocp.args.StandardRestore(state))
     if mesh is not None:
-        state = jax.device_put(state, replicated_sharding(mesh))
+        state = replicate(state, mesh)
     log_path = run_dir / "log.jsonl"
-    if log_path.exists():  # drop lines past the checkpoint we resume from
+    if primary and log_path.exists():  # drop lines past the checkpoint we resume from
         kept = [line for line in log_path.read_text().splitlines()
                 if line and json.loads(line)["step"] <= start]
         log_path.write_text("".join(line + "\n" for line in kept))
@@ -236,12 +300,12 @@ def fit(config, shapes, run_dir, progress: bool = True, stop_after: int | None =
                               config.train.alpha, config.task, config.partial, mesh)
     end = opt.steps if stop_after is None else min(opt.steps, start + stop_after)
     bar = None
-    if progress:
+    if progress and primary:
         from tqdm import tqdm
 
         bar = tqdm(total=opt.steps, initial=start, desc=config.name, unit="step")
     t0 = time.perf_counter()
-    with open(log_path, "a") as log:
+    with open(log_path, "a") if primary else contextlib.nullcontext() as log:
         for t in range(start, end):
             if config.task == "partial":
                 batch = sample_partial_batch(shapes, opt.batch, data.n_points, opt.seed, t,
@@ -249,6 +313,8 @@ def fit(config, shapes, run_dir, progress: bool = True, stop_after: int | None =
             else:
                 batch = sample_batch(shapes, opt.batch, data.n_points, opt.seed, t,
                                      data.yaw_jitter, data.points, extras)
+            if mesh is not None:
+                batch = shard_batch(batch, mesh)
             state, metrics = step_fn(state, batch)
             done = t + 1
             if done % opt.log_every == 0 or done == end:
@@ -256,12 +322,15 @@ def fit(config, shapes, run_dir, progress: bool = True, stop_after: int | None =
                 if not np.isfinite(m["loss"]):
                     raise FloatingPointError(f"loss became {m['loss']} at step {done}; "
                                              f"last checkpoint: step {manager.latest_step()}")
-                log.write(json.dumps({"step": done, **m,
-                                      "seconds": round(time.perf_counter() - t0, 3)}) + "\n")
-                log.flush()
+                if log is not None:
+                    log.write(json.dumps({"step": done, **m,
+                                          "seconds": round(time.perf_counter() - t0, 3)}) + "\n")
+                    log.flush()
                 if bar is not None:
                     bar.set_postfix(loss=f"{m['loss']:.4g}")
             if done % opt.checkpoint_every == 0 or done == opt.steps:
+                # every process takes part; orbax writes each replicated array once, from
+                # process 0
                 manager.save(done, args=ocp.args.StandardSave(state))
             if bar is not None:
                 bar.update(1)

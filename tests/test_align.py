@@ -32,7 +32,12 @@ def test_reference_alignment_undoes_random_rotations(reference, seed, tmp_path_f
     again = align.reference_rotation(align.apply(shape, base), reference,
                                      resolve_facing=False, cache_dir=cache)
     assert angle(again.rotation) < 3.0
-    assert base.confidence > 0.5
+    # the confidence (share of the surface fitted within 10% of its size) is the frame's,
+    # not the input rotation's; the same pose on another mesh fits most of the surface
+    assert abs(turned.confidence - base.confidence) < 0.05
+    same_pose = synthetic.limb(1500, angle=0.0, seed=20 + seed).mesh
+    assert align.reference_rotation(M.rotate(same_pose, Q), reference, resolve_facing=False,
+                                    cache_dir=cache).confidence > 0.5
 
 
 def test_sphere_gets_low_confidence():
@@ -120,3 +125,31 @@ def test_map_disagreement_and_the_agreement_window(reference):
     for step, span in ((0.0, 90.0), (120.0, 90.0), (-30.0, 90.0)):
         with pytest.raises(InputError, match="step"):
             align.agreement_rotation(reference, align.IDENTITY, [], None, span=span, step=step)
+
+
+def test_the_rigid_fit_is_of_the_surface_not_of_the_vertex_list(reference):
+    # One bent limb triangulated twice: near-uniformly, and 8x denser on its +x side (as an
+    # anisotropic remeshing). With the true map to the straight reference, the robust fit
+    # of each copy must land on the same rotation: the fit weighs vertices by their area.
+    # (Measured 0.73 degrees apart; unweighted, the dense side pulls the fit and the copies
+    # part by 5.6 degrees, 2026-12-17.)
+    ref = synthetic.limb(1400, angle=0.0, seed=11)
+    fits = []
+    for density, seed in ((1.0, 5), (8.0, 6)):
+        shape = synthetic.limb(3000, angle=80.0, seed=seed, density=density)
+        p2p = synthetic.ground_truth_p2p(ref, shape)
+        fits.append(align.reference_rotation(shape.mesh, ref.mesh, resolve_facing=False,
+                                             intrinsic=p2p))
+    assert angle(fits[0].rotation @ fits[1].rotation.T) < 1.5
+
+
+def test_weighted_quantile_and_disagreement(reference):
+    x = np.array([3.0, 1.0, 2.0, 10.0])
+    assert align.weighted_quantile(x, np.ones(4), 0.5) == 2.0
+    assert align.weighted_quantile(x, np.array([1.0, 1.0, 1.0, 9.0]), 0.5) == 10.0
+    v = reference.vertices
+    same, one = np.arange(len(v)), np.zeros(len(v), dtype=int)
+    w = np.zeros(len(v))
+    w[[3, 7]] = 1.0  # a mean over those two vertices alone
+    assert np.isclose(align.map_disagreement(same, one, v, w),
+                      np.linalg.norm(v[[3, 7]] - v[0], axis=1).mean())

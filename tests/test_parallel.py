@@ -87,3 +87,60 @@ def test_sharded_step_equals_one_device_step_and_resumes_elsewhere(tmp_path):
         assert r[key]["replicated"]
     assert r["resumed_step"] == 4 and r["log_steps"] == [1, 2, 3, 4]
     assert "train.batch=3 does not split over train.devices=2" in r["bad_batch"]
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("localhost", 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.slow
+def test_two_processes_train_as_one_process_on_two_devices(tmp_path):
+    """`fmapjax train --coordinator --processes 2 --process-id I` (jax.distributed, two
+    processes of one CPU device each, on localhost): the same losses and params as one
+    process with the CPU split into 2 devices, and one run folder, written by process 0."""
+    import jax
+    import numpy as np
+
+    from fmapjax import train
+    from fmapjax.data import synthetic
+
+    synthetic.write_dataset(tmp_path / "data" / "GEN", n_shapes=4, n_vertices=700, n_test=1)
+    (tmp_path / "tiny.toml").write_text('name = "tiny"\n')
+    sets = [a for o in TINY + ["train.steps=3", "train.checkpoint_every=3"]
+            for a in ("--set", o)]
+    cmd = [sys.executable, "-m", "fmapjax.cli", "--cache-dir", str(tmp_path / "cache"),
+           "train", str(tmp_path / "tiny.toml"), "--data-root", str(tmp_path / "data"), *sets]
+    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
+    env.pop("XLA_FLAGS", None)
+    port = _free_port()
+    runs = [subprocess.Popen(cmd + ["--run-dir", str(tmp_path / "two"), "--coordinator",
+                                    f"localhost:{port}", "--processes", "2",
+                                    "--process-id", str(i)],
+                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                             env=env, cwd=tmp_path)
+            for i in (0, 1)]
+    runs.append(subprocess.Popen(cmd + ["--run-dir", str(tmp_path / "one"), "--devices", "2"],
+                                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                                 env={**env, "XLA_FLAGS": "--xla_force_host_platform_device_count=2"},
+                                 cwd=tmp_path))
+    outs = [r.communicate(timeout=900)[0] for r in runs]
+    for r, out in zip(runs, outs):
+        assert r.returncode == 0, out[-3000:]
+    assert "(2 processes, 2 devices)" in outs[0] and "done: step 3" in outs[0]
+    assert "done:" not in outs[1]  # process 1 trains but does not report
+    two, one = tmp_path / "two", tmp_path / "one"
+    assert sorted(p.name for p in two.iterdir()) == ["checkpoints", "config.json", "log.jsonl"]
+    assert [p.name for p in (two / "checkpoints").iterdir()] == ["3"]
+
+    def losses(run):
+        return [json.loads(line)["loss"] for line in (run / "log.jsonl").read_text().splitlines()]
+
+    assert len(losses(two)) == 3
+    np.testing.assert_allclose(losses(two), losses(one), rtol=1e-6)
+    flat = lambda run: np.concatenate([np.ravel(x) for x in
+                                       jax.tree_util.tree_leaves(train.load_params(run)[0])])
+    np.testing.assert_allclose(flat(two), flat(one), rtol=1e-5, atol=1e-7)

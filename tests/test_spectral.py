@@ -130,3 +130,25 @@ def test_a_turned_or_shifted_copy_is_decomposed_once(monkeypatch):
     np.testing.assert_array_equal(again.evecs, first.evecs[:, :8])
     with pytest.raises(ValueError):  # read-only: a caller cannot alter the memo
         again.evecs[0, 0] = 1.0
+
+
+def test_a_shape_prepared_in_any_frame_reuses_the_spectrum_of_the_mesh_as_given(
+        data_root, monkeypatch):
+    # FAUST_r tr_reg_090 turned into its automatic frame: the turn's rounding moves 2 of
+    # its 15,000 edge lengths across a step of `mesh_key`, so keying the turned mesh
+    # decomposed it a second time in every `fmapjax match` (found 2026-12-17).
+    from fmapjax import align
+    from fmapjax.config import DataConfig
+    from fmapjax.data import datasets, prepare
+
+    mesh = datasets.load_shape("FAUST_r", "tr_reg_090", data_root)
+    a = align.geometric_rotation(mesh)
+    assert spectral.mesh_key(M.normalise(align.apply(mesh, a))) != spectral.mesh_key(
+        M.normalise(mesh))
+    spectral.clear_memo()
+    first = spectral.cached_eigenpairs(M.normalise(mesh), 12)
+    calls = []
+    monkeypatch.setattr(spectral, "eigenpairs", lambda *a: calls.append(a))
+    shape = prepare.prepare_shape("x", mesh, a, DataConfig(k=12))
+    assert not calls
+    np.testing.assert_array_equal(shape.evecs, first.evecs)

@@ -77,7 +77,9 @@ def prepare_shape(name: str, mesh: Mesh, alignment: frames.Alignment, config: Da
     """Align, normalise and decompose one mesh (`config.k` eigenpairs; cached in
     `cache_dir` if given)."""
     unit = normalise(frames.apply(mesh, alignment))
-    spec = cached_eigenpairs(unit, config.k, cache_dir)
+    # Decomposed as given, not as turned: the spectrum is the same, but a turn's rounding
+    # can move an edge length across a step of `mesh_key`, and the cache would then miss.
+    spec = cached_eigenpairs(normalise(mesh), config.k, cache_dir)
     evals = spec.evals if config.evals == "raw" else spec.evals / spec.evals[-1]
     xyz = scale_to_area(center(unit), config.net_area).vertices.astype(np.float32)
     return Shape(name, unit, xyz, spec.evecs, spec.evecs_trans, evals.astype(np.float32))
@@ -282,7 +284,7 @@ def prepare_partial(full_name: str, full_mesh: Mesh, name: str, mesh: Mesh, conf
         raise InputError(f"{name}: a partial shape with {share:.2f}× the full shape's area; "
                          "give the full shape first and both in the same units")
     spec = cached_eigenpairs(unit, config.k, cache_dir)
-    full_evals = cached_eigenpairs(full.mesh, config.k, cache_dir).evals
+    full_evals = cached_eigenpairs(normalise(full_mesh), config.k, cache_dir).evals
     try:
         r = partial.rank(spec.evals, full_evals[:rank_k or config.k], rank_cap)
     except InputError as exc:
