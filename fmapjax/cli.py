@@ -220,19 +220,26 @@ def _progress_named(it, desc):
 def _preprocess(args) -> int:
     import dataclasses
 
-    from fmapjax import geodesics
-    from fmapjax.data import datasets, prepare
+    from tqdm import tqdm
+
+    from fmapjax.data import preprocess
 
     cfg = _config(args)
     data = dataclasses.replace(cfg.inference_data(), dataset=args.dataset)
     cache = _cache(args)
     t0 = time.perf_counter()
-    shapes = prepare.prepare(data, "all", args.data_root, cache, _progress("eigenpairs"))
-    test = set(datasets.shape_names(data.dataset, "test", args.data_root))
-    for s in _progress("geodesics")([s for s in shapes if s.name in test]):
-        geodesics.distance_matrix(s.mesh, cache_dir=cache)
-    print(f"{data.dataset}: {len(shapes)} shapes (k={data.k}) and {len(test)} geodesic "
-          f"matrices ready in {time.perf_counter() - t0:.1f} s")
+    every = preprocess.jobs(data, args.data_root)
+    todo = preprocess.missing(every, data, args.data_root, cache)
+    where = (f"on the Dask cluster at {args.scheduler}" if args.scheduler else
+             f"on {args.workers} Dask worker processes" if args.workers > 1 else "here")
+    print(f"{data.dataset}: {len(every) - len(todo)} of {len(every)} shapes already in "
+          f"{cache}; computing {len(todo)} {where} (eigenpairs k={data.k}, and the geodesic "
+          "matrix of each test shape)")
+    done = preprocess.run(todo, data, args.data_root, cache, args.workers, args.scheduler,
+                          lambda it, total: tqdm(it, total=total, desc="shapes", unit="shape"))
+    busy = sum(seconds for _, seconds in done)
+    print(f"{data.dataset}: ready in {time.perf_counter() - t0:.1f} s "
+          f"({busy:.1f} s of work in {len(done)} jobs)")
     return 0
 
 
@@ -506,6 +513,12 @@ def build_parser() -> argparse.ArgumentParser:
                                            "for test shapes of a dataset, into the cache")
     pp.add_argument("dataset")
     pp.add_argument("--config", default=None)
+    pp.add_argument("--workers", type=int, default=1, metavar="N",
+                    help="run the shapes as tasks on a local Dask cluster of N processes "
+                         "(pip install 'fmapjax[cluster]'); default 1: here")
+    pp.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                    help="an existing Dask scheduler (tcp://host:8786) instead; its workers "
+                         "must see the data and cache folders at the same paths")
     data_args(pp)
     pp.set_defaults(run=_preprocess)
 

@@ -49,6 +49,26 @@ def distances(mesh: Mesh, sources, method: str = "dijkstra") -> np.ndarray:
     return out
 
 
+def _cache_path(mesh: Mesh, method: str, cache_dir) -> Path:
+    return Path(cache_dir) / "geodesics" / f"{mesh_key(mesh, method)}.npy"
+
+
+def _load_cached(path: Path, n: int) -> np.ndarray | None:
+    if not path.exists():
+        return None
+    try:
+        d = np.load(path, mmap_mode="r")
+    except Exception:  # truncated or corrupt: to be recomputed
+        return None
+    return d if d.shape == (n, n) and d.dtype == np.float32 else None
+
+
+def is_cached(mesh: Mesh, cache_dir, method: str = "dijkstra") -> bool:
+    """True if `cache_dir` holds a sound geodesic matrix of `mesh` (what `distance_matrix`
+    would read rather than compute)."""
+    return _load_cached(_cache_path(mesh, method, cache_dir), mesh.n_vertices) is not None
+
+
 def distance_matrix(mesh: Mesh, method: str = "dijkstra",
                     cache_dir: str | os.PathLike | None = None, chunk: int = 256) -> np.ndarray:
     """(n, n) float32 all-pairs geodesic matrix, cached per shape as `.npy` in
@@ -60,14 +80,10 @@ def distance_matrix(mesh: Mesh, method: str = "dijkstra",
     n = mesh.n_vertices
     if cache_dir is None:
         return distances(mesh, np.arange(n), method).astype(np.float32)
-    path = Path(cache_dir) / "geodesics" / f"{mesh_key(mesh, method)}.npy"
-    if path.exists():
-        try:
-            d = np.load(path, mmap_mode="r")
-            if d.shape == (n, n) and d.dtype == np.float32:
-                return d
-        except Exception:  # truncated or corrupt: recompute below
-            pass
+    path = _cache_path(mesh, method, cache_dir)
+    d = _load_cached(path, n)
+    if d is not None:
+        return d
     with atomic_path(path) as tmp:
         out = np.lib.format.open_memmap(tmp, mode="w+", dtype=np.float32, shape=(n, n))
         for start in range(0, n, chunk):

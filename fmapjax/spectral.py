@@ -142,6 +142,18 @@ def mesh_key(mesh: Mesh, *extra) -> str:
     return h.hexdigest()[:32]
 
 
+def _cache_path(key: str, cache_dir) -> Path:
+    return Path(cache_dir) / "spectra" / f"{key}.npz"
+
+
+def is_cached(mesh: Mesh, k: int, cache_dir) -> bool:
+    """True if `cache_dir` holds at least `k` sound eigenpairs of `mesh` (what
+    `cached_eigenpairs` would read rather than compute)."""
+    path = _cache_path(mesh_key(mesh, "voronoi"), cache_dir)
+    hit = _load_cached(path, mesh.n_vertices) if path.exists() else None
+    return hit is not None and hit.k >= k
+
+
 def _load_cached(path: Path, n: int) -> Spectrum | None:
     try:
         with np.load(path) as z:
@@ -192,7 +204,7 @@ def cached_eigenpairs(mesh: Mesh, k: int, cache_dir: str | os.PathLike | None = 
         return hit.truncate(k)
     path = None
     if cache_dir is not None:
-        path = Path(cache_dir) / "spectra" / f"{key}.npz"
+        path = _cache_path(key, cache_dir)
         hit = _load_cached(path, mesh.n_vertices) if path.exists() else None
         if hit is not None and hit.k >= k:
             _remember(key, hit)
