@@ -263,8 +263,12 @@ def _train(args) -> int:
 
     if args.devices is not None:
         args.set = [*(args.set or []), f"train.devices={args.devices}"]
-    if args.coordinator or args.processes is not None or args.process_id is not None:
-        train.join_processes(args.coordinator, args.processes, args.process_id)
+    import os
+
+    if (args.coordinator or args.processes is not None or args.process_id is not None
+            or os.environ.get("JAX_COORDINATOR_ADDRESS") or os.environ.get("FMAPJAX_PROCESSES")):
+        train.join_processes(None if args.coordinator == "auto" else args.coordinator,
+                             args.processes, args.process_id)
     import jax
 
     primary = jax.process_index() == 0
@@ -530,7 +534,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "run resumes on any count)")
     t.add_argument("--coordinator", default=None, metavar="HOST:PORT",
                    help="several processes or hosts (jax.distributed): process 0's address "
-                        "(else $JAX_COORDINATOR_ADDRESS); each batch is split over every "
+                        "(else $JAX_COORDINATOR_ADDRESS), or 'auto' where JAX finds the "
+                        "cluster (SLURM, Open MPI); each batch is split over every "
                         "process's devices and process 0 writes the run folder")
     t.add_argument("--processes", type=int, default=None, metavar="P",
                    help="with --coordinator: the number of processes (else $FMAPJAX_PROCESSES)")
