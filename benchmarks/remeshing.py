@@ -38,6 +38,8 @@ ap.add_argument("--datasets", nargs="+", default=["FAUST_r", "SCAPE_a"])
 ap.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=VARIANTS)
 ap.add_argument("--features", action="store_true", help="feature stability instead")
 ap.add_argument("--out", default=None, help="write the rows as JSON here")
+ap.add_argument("--points", default=None, choices=("vertices", "surface"),
+                help="the network's input at inference (default: the model's eval.points)")
 args = ap.parse_args()
 warnings.simplefilter("ignore")
 
@@ -50,6 +52,11 @@ from fmapjax.frames import IDENTITY, rotation_angle  # noqa: E402
 
 root = common.data_root()
 model = MD.load(args.model)
+if args.points:
+    import dataclasses
+
+    model = dataclasses.replace(model, config=dataclasses.replace(
+        model.config, eval=dataclasses.replace(model.config.eval, points=args.points)))
 
 
 def variant(name: str, mesh: M.Mesh, seed: int) -> tuple[M.Mesh, np.ndarray]:

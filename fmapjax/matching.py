@@ -139,22 +139,35 @@ class _Learned:
 
 
 def _half_turn_check(model: Model, tgt: Mesh, learned: _Learned, feats1, zoomout: bool,
-                     cache_dir, say) -> _Learned:
-    """`learned`, or the learned map with TGT half-turned about up where that keeps more
-    orientation and distorts less (see HALF_TURN_CHECK_BELOW)."""
+                     cache_dir, say, intrinsic: np.ndarray | None = None) -> _Learned:
+    """`learned`, or the learned map with TGT half-turned about up where that one is
+    the right one (see HALF_TURN_CHECK_BELOW): closer to the axiomatic map `intrinsic`
+    where that map keeps orientation, else keeping more orientation and distorting less."""
     a = learned.a_tgt
     turned = Alignment(HALF_TURN @ a.rotation, a.confidence, a.method + "+half-turn")
     s1 = learned.s1
     s2_turned = model.prepare("TGT", tgt, turned, cache_dir)
     C12, fitted, refined = model.match(s1, s2_turned, refine=zoomout, feats=(feats1, None))
-    kept = quality.score(learned.fitted if learned.refined is None else learned.refined,
-                         s1.mesh, learned.s2.mesh)
-    half = quality.score(fitted if refined is None else refined, s1.mesh, s2_turned.mesh)
+    kept_map = learned.fitted if learned.refined is None else learned.refined
+    half_map = fitted if refined is None else refined
+    kept = quality.score(kept_map, s1.mesh, learned.s2.mesh)
+    half = quality.score(half_map, s1.mesh, s2_turned.mesh)
+    line = (f"  TGT frame confidence {a.confidence:.2f}: half turned about up, the learned map "
+            f"keeps orientation {half.orientation:.2f} against {kept.orientation:.2f}, "
+            f"distortion {half.distortion:.3f} against {kept.distortion:.3f}")
     better = half.orientation > kept.orientation and half.distortion < kept.distortion
-    say(f"  TGT frame confidence {a.confidence:.2f}: half turned about up, the learned map "
-        f"keeps orientation {half.orientation:.2f} against {kept.orientation:.2f}, "
-        f"distortion {half.distortion:.3f} against {kept.distortion:.3f}"
-        + (" -> turned" if better else " -> kept"))
+    if intrinsic is not None and quality.orientation_share(intrinsic, s1.mesh,
+                                                           learned.s2.mesh) >= 0.5:
+        # A half-turned learned map keeps orientation and is nearly isometric (front and
+        # back swap with left and right), so the scores above barely tell it; the
+        # axiomatic map does not depend on the frame, and when it keeps orientation it is
+        # not flipped either: the right learned map lies near it.
+        w = align.vertex_weights(learned.s2.mesh)
+        gap_kept = align.map_disagreement(kept_map, intrinsic, s1.mesh.vertices, w)
+        gap_half = align.map_disagreement(half_map, intrinsic, s1.mesh.vertices, w)
+        line += f"; off the axiomatic map {gap_half:.3f} against {gap_kept:.3f}"
+        better = gap_half < gap_kept
+    say(line + (" -> turned" if better else " -> kept"))
     if not better:
         return dataclasses.replace(learned, score=kept)
     return _Learned(learned.a_src, turned, s1, s2_turned, C12, fitted, refined, half)
@@ -199,7 +212,8 @@ def _match_learned(src: Mesh, tgt: Mesh, model: Model, align_inputs: bool, rotat
     learned = _Learned(a_src, a_tgt, s1, s2, C12, fitted, refined, None)
     if align_inputs and rotation_tgt is None and a_tgt.confidence < HALF_TURN_CHECK_BELOW:
         t1 = time.perf_counter()
-        learned = _half_turn_check(model, tgt, learned, feats[0], zoomout, cache_dir, say)
+        learned = _half_turn_check(model, tgt, learned, feats[0], zoomout, cache_dir, say,
+                                   intrinsic)
         seconds["half-turn check"] = time.perf_counter() - t1
     return learned
 

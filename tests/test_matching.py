@@ -152,3 +152,26 @@ def test_a_remeshed_copy_maps_onto_its_original(data_root, shared_cache):
 # measured 0.76 (axiomatic kept; learned 0.81), 2026-12-17; a map flipped left-right
 # scores > 20
 ERROR_ON_A_REMESHED_COPY = 2.0
+
+
+def test_the_half_turn_check_is_refereed_by_the_axiomatic_map(data_root, shared_cache):
+    # FAUST_r tr_reg_087 -> tr_reg_095 with TGT's vertices jittered by 10% of an edge:
+    # the TGT frame's confidence is low (0.12), and the learned map with TGT half-turned
+    # keeps more orientation (0.94 against 0.84) and distorts less (0.094 against 0.114)
+    # than the right one, yet scores 53.0 against 8.3. Read against the axiomatic map
+    # (which keeps orientation here), it lies 0.268 off, the right one 0.085 (2026-12-17).
+    from fmapjax import evaluate, geodesics, mesh as M, remesh
+    from fmapjax.data import datasets
+
+    src = datasets.load_shape("FAUST_r", "tr_reg_087", data_root)
+    tgt = datasets.load_shape("FAUST_r", "tr_reg_095", data_root)
+    copy = remesh.jitter(tgt, 0.1, np.random.default_rng(0))
+    lines = []
+    result = fmapjax.match(src, copy, cache_dir=shared_cache, log=lines.append)
+    check = [line for line in lines if "half turned about up" in line]
+    assert len(check) == 1 and check[0].endswith("-> kept"), lines
+    vts1 = datasets.load_vts("FAUST_r", "tr_reg_087", src.n_vertices, data_root, src.kept)
+    vts2 = datasets.load_vts("FAUST_r", "tr_reg_095", tgt.n_vertices, data_root, tgt.kept)
+    dist = geodesics.source_rows(M.normalise(src), vts1)
+    learned = evaluate.geodesic_errors(result.candidates["learned"], vts1, vts2, dist, 1.0)
+    assert learned.mean() < 12.0  # 8.3 measured; the half-turned map scores > 50
