@@ -278,13 +278,9 @@ def _train(args) -> int:
         run_dir = _writable_folder(run_dir, "--run-dir")
     if cfg.task == "partial":
         shapes = _partial_pairs(cfg, "train", args)
-    else:
-        shapes = prepare.prepare(cfg.data, None, args.data_root, _cache(args),
-                                 _progress("preparing"))
-    extras = cfg.loss.extras() if cfg.task == "full" else ()
-    if extras:  # the loss table's geodesic or supervised terms
-        shapes = prepare.with_extras(shapes, extras, cfg.data.dataset, args.data_root,
-                                     _cache(args), _progress("+".join(extras)))
+    else:  # with the loss table's geodesic or supervised terms where the loss has them
+        shapes = prepare.training_shapes(cfg.data, cfg.loss.extras(), args.data_root,
+                                         _cache(args), _progress_named)
     if not primary:  # process 0 writes the run folder's files and reports
         train.fit(cfg, shapes, run_dir, progress=False)
         return 0

@@ -66,7 +66,9 @@ class DataConfig:
     (divided by the largest of the k); yaw_jitter: degrees of random turn about up per
     sampled shape in training (`prepare.sample_batch`; 0, the paper: none); points: what the
     network sees in training, 'vertices' (random vertices, the paper) or 'surface' (random
-    points by area, `prepare.draw`: blind to the triangulation)."""
+    points by area, `prepare.draw`: blind to the triangulation); stream: read the training
+    shapes from the cache as batches need them (`prepare.ShapeStore`), for a training set
+    larger than memory (false: all held in memory)."""
 
     dataset: str = "FAUST_r"
     split: str = "train"
@@ -77,6 +79,7 @@ class DataConfig:
     evals: str = "raw"
     yaw_jitter: float = 0.0
     points: str = "vertices"
+    stream: bool = False
 
 
 @dataclasses.dataclass(frozen=True)

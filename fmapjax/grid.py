@@ -180,10 +180,7 @@ def run(grid: Grid, runs, cells=None, root=None, cache_dir=None, extra: tuple = 
         extras = cfg.loss.extras()
         key = (cfg.data, extras)
         if key not in prepared:
-            shapes = prepare.prepare(cfg.data, None, root, cache_dir)
-            if extras:
-                shapes = prepare.with_extras(shapes, extras, cfg.data.dataset, root, cache_dir)
-            prepared[key] = shapes
+            prepared[key] = prepare.training_shapes(cfg.data, extras, root, cache_dir)
         log(f"{cell.name}: training to step {cfg.train.steps} in {runs / cell.name}")
         state = train.fit(cfg, prepared[key], runs / cell.name, progress=progress is not None,
                           stop_after=stop_after)

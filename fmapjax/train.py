@@ -270,6 +270,8 @@ def fit(config, shapes, run_dir, progress: bool = True, stop_after: int | None =
 
     run_dir = Path(run_dir).resolve()
     opt, data = config.train, config.data
+    if data.stream and config.task == "partial":
+        raise InputError("data.stream: partial pairs are held in memory; set it false")
     mesh = mesh_for(opt.devices, opt.batch)
     primary = jax.process_index() == 0  # writes the config, the log and the progress
     if primary:

@@ -9,6 +9,7 @@ same batches as an uninterrupted one.
 
 from __future__ import annotations
 
+import collections.abc
 import dataclasses
 from pathlib import Path
 
@@ -117,6 +118,66 @@ def prepare(config: DataConfig, split: str | None = None, root=None, cache_dir=N
     it = progress(names) if progress else names
     return [prepare_shape(n, datasets.load_shape(config.dataset, n, root), rotations[n],
                           config, cache_dir) for n in it]
+
+
+class ShapeStore(collections.abc.Sequence):
+    """The prepared shapes of `names`, read from the cache as they are asked for, the last
+    `keep` held in memory: a training set larger than memory (`data.stream`). Item i is
+    what `prepare` (and `with_extras` for `extras`) gives for names[i]; each shape's
+    spectrum must be in `cache_dir` already (`training_shapes` puts it there), so an item
+    costs a mesh read and a cache read. `sample_batch` and `train.fit` take it as a list."""
+
+    def __init__(self, config: DataConfig, names: list[str], rotations: dict, root,
+                 cache_dir, extras=(), keep: int = 64):
+        if cache_dir is None:
+            raise InputError("data.stream reads the shapes from the cache: give a cache folder")
+        self.config, self.names, self.rotations = config, list(names), rotations
+        self.root, self.cache_dir, self.extras, self.keep = root, cache_dir, tuple(extras), keep
+        self._held: collections.OrderedDict[str, Shape] = collections.OrderedDict()
+
+    def __len__(self) -> int:
+        return len(self.names)
+
+    def __getitem__(self, i):
+        if isinstance(i, slice):
+            return [self[j] for j in range(*i.indices(len(self)))]
+        name = self.names[i]
+        shape = self._held.get(name)
+        if shape is not None:
+            self._held.move_to_end(name)
+            return shape
+        shape = prepare_shape(name, datasets.load_shape(self.config.dataset, name, self.root),
+                              self.rotations[name], self.config, self.cache_dir)
+        if self.extras:
+            shape = with_extras([shape], self.extras, self.config.dataset, self.root,
+                                self.cache_dir)[0]
+        self._held[name] = shape
+        while len(self._held) > self.keep:
+            self._held.popitem(last=False)
+        return shape
+
+
+def training_shapes(config: DataConfig, extras=(), root=None, cache_dir=None, progress=None):
+    """The training shapes of `config` (its split) with `extras` (`with_extras`): a list
+    in memory, or with `config.stream` a `ShapeStore` over them once each spectrum is in
+    the cache (computed here where missing). `progress(iterable, desc)` wraps the passes
+    over the shapes."""
+    wrap = progress or (lambda it, desc: it)
+    if not config.stream:
+        shapes = prepare(config, None, root, cache_dir, lambda it: wrap(it, "preparing"))
+        if not extras:
+            return shapes
+        return with_extras(shapes, extras, config.dataset, root, cache_dir,
+                           lambda it: wrap(it, "+".join(extras)))
+    names = datasets.shape_names(config.dataset, config.split, root)
+    if not names:
+        raise DataError(f"{config.dataset}: the {config.split} split is empty")
+    rotations = alignments_for(config, names)
+    store = ShapeStore(config, names, rotations, root, cache_dir, extras, keep=0)
+    for i in wrap(range(len(store)), "preparing"):
+        store[i]  # into the cache (with any geodesic matrix), none kept
+    store.keep = 64
+    return store
 
 
 EXTRAS = ("geodesics", "fmap_gt")
