@@ -3,8 +3,8 @@ cache (`data.stream`), on training sets of growing size, each run in a process o
 
     python benchmarks/streaming.py [--dataset FAUST_r] [--sizes 10 40 80] [--steps 20] [--k 30]
 
-Per run: the training split's first SIZE shapes (a split file of its own, written into a
-temporary copy of the dataset's listing), prepared (spectra from $FMAPJAX_CACHE), then
+Per run: the training split's first SIZE shapes (a temporary dataset of links to their
+meshes, in the dataset's alignment file's frames), prepared (spectra from $FMAPJAX_CACHE), then
 STEPS training steps of `experiments/faust_cpu.toml`'s recipe; the process's peak RSS and
 its RSS after preparing, and the median step time. Streaming holds at most 64 shapes plus
 the spectrum memo (`spectral.RECENT_BYTES`), so its memory should not grow with SIZE.
@@ -37,20 +37,21 @@ def rss_mb() -> float:
 
 
 if args.one is None:
-    src = common.data_root() / args.dataset
-    names = (src / "train.txt").read_text().split()
+    from fmapjax.data import datasets
+
+    names = datasets.shape_names(args.dataset, "train", common.data_root())
     print(f"benchmarks/streaming.py {' '.join(sys.argv[1:])}; {common.machine()}")
     print("| training shapes | held in memory: RSS after preparing / peak (MB), step (s) "
           "| streamed: RSS after preparing / peak (MB), step (s) |\n|---|---|---|")
     for size in args.sizes:
         with tempfile.TemporaryDirectory() as tmp:
-            # a dataset folder of links: the same meshes, a training split of SIZE shapes
-            root = Path(tmp)
-            (root / args.dataset).mkdir()
-            for item in src.iterdir():
-                if item.name != "train.txt":
-                    os.symlink(item, root / args.dataset / item.name)
-            (root / args.dataset / "train.txt").write_text("\n".join(names[:size]) + "\n")
+            # a dataset of links to the first SIZE training meshes, all in its train split
+            off = Path(tmp) / "SUB" / "off"
+            off.mkdir(parents=True)
+            for n in names[:size]:
+                os.symlink(datasets.mesh_path(args.dataset, n, common.data_root()),
+                           off / f"{n}.off")
+            (off.parent / "train.txt").write_text("\n".join(names[:size]) + "\n")
             cells = []
             for stream in ("false", "true"):
                 out = subprocess.run([sys.executable, __file__, "--dataset", args.dataset,
@@ -74,7 +75,7 @@ from fmapjax.data import prepare  # noqa: E402
 root, size, stream = args.one[0], int(args.one[1]), args.one[2]
 alignments = Path(prepare.alignment_file(args.dataset))
 cfg = C.load(str(Path(__file__).parents[1] / "experiments" / "faust_cpu.toml"),
-             [f'data.dataset="{args.dataset}"', f"data.k={args.k}", f"data.stream={stream}",
+             ['data.dataset="SUB"', f"data.k={args.k}", f"data.stream={stream}",
               f'data.alignment="{alignments}"'])
 shapes = prepare.training_shapes(cfg.data, (), root, common.cache_dir())
 prepared = rss_mb()
