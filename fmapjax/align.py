@@ -49,22 +49,6 @@ def vertex_weights(mesh: Mesh) -> np.ndarray:
 # Absolute: principal axes and sign votes
 
 
-def transported_weights(mesh: Mesh, reference: Mesh, p2p: np.ndarray) -> np.ndarray:
-    """(n,) weights, summing to 1, of `mesh`'s vertices for a rigid fit on a map p2p (n,)
-    into `reference`: each vertex's area in units of the area of the reference vertex it
-    maps to, so the fit counts the surface as the reference's vertex list does.
-
-    Why not the areas alone: the models learned their frames from fits that counted the
-    vertices of FAUST_r-like meshes, whose density is not uniform by area (on FAUST_r's
-    twisted pose 8 the area-weighted whole-body fit lands 12° from the vertex-counted one).
-    These weights are those counts wherever the two meshes are triangulated alike, and do
-    not change when `mesh` alone is triangulated otherwise (denser on one side, say).
-    Clipped at 10× their median against slivers."""
-    w = vertex_weights(mesh) / np.maximum(vertex_weights(reference)[p2p], 1e-300)
-    w = np.minimum(w, 10.0 * np.median(w))
-    return w / w.sum()
-
-
 def principal_axes(mesh: Mesh) -> tuple[np.ndarray, np.ndarray]:
     """(eigenvalues (3,) descending, axes (3, 3) as columns) of the area-weighted
     covariance of the surface."""
@@ -172,13 +156,12 @@ def reference_rotation(mesh: Mesh, reference: Mesh, reference_alignment: Alignme
     p2p = intrinsic
     if p2p is None:  # mesh's vertex i ↔ ref's vertex p2p[i]
         p2p = match_axiomatic(ref, mesh, config or AxiomaticConfig(), cache_dir=cache_dir).best
-    R, inlier_share = robust_kabsch(mesh.vertices, ref.vertices[p2p],
-                                    weights=transported_weights(mesh, ref, p2p))
+    w = vertex_weights(mesh)  # a fit of the surface, however it is triangulated
+    R, inlier_share = robust_kabsch(mesh.vertices, ref.vertices[p2p], weights=w)
     method = f"reference:{name}"
     if resolve_facing:
         # A left–right flipped map (the symmetric flip intrinsic maps are prone to) fits
         # best as a half turn about the up axis: the feet decide which way is forward.
-        w = vertex_weights(mesh)
         x = (mesh.vertices - (w[:, None] * mesh.vertices).sum(0)) @ R.T
         if toe_offset(x, w, np.array([0.0, 1, 0]), np.array([0.0, 0, 1])) < 0:
             R = HALF_TURN @ R
@@ -220,8 +203,10 @@ def learned_rotation(mesh: Mesh, alignment: Alignment, reference: Mesh,
         for _ in range(iterations):
             shape, A = project(a)
             p2p = match_projections(A_ref, ref, A, shape, options, zoomout_k)[2]
-            R = kabsch(shape.mesh.vertices, ref.mesh.vertices[p2p],
-                       transported_weights(shape.mesh, ref.mesh, p2p))
+            # Every vertex counts alike, as in the fits the models learned their frames
+            # from: weighted by area, FAUST_r's twisted pose 8 lands 12° from that frame
+            # and the learned maps of FAUST_r's own meshes get worse (docs/LAB_NOTES.md).
+            R = kabsch(shape.mesh.vertices, ref.mesh.vertices[p2p])
             a = Alignment(R @ a.rotation, a.confidence, a.method)
         return a, energy_at(a)
 

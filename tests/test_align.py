@@ -130,10 +130,9 @@ def test_map_disagreement_and_the_agreement_window(reference):
 def test_the_rigid_fit_does_not_follow_the_triangulation(reference):
     # One bent limb triangulated twice: near-uniformly, and 8x denser on its +x side (as an
     # anisotropic remeshing). With the true map to the straight reference, the robust fit
-    # of each copy must land on the same rotation: it weighs each vertex by its area in
-    # units of the reference vertex it maps to (`align.transported_weights`). (Measured
-    # 1.85 degrees apart; counting vertices, the dense side pulls the fit and the copies
-    # part by 5.6 degrees, 2026-12-17.)
+    # of each copy must land on the same rotation: it weighs each vertex by its area.
+    # (Measured 0.73 degrees apart; counting vertices, the dense side pulls the fit and
+    # the copies part by 5.6 degrees, 2026-12-17.)
     ref = synthetic.limb(1400, angle=0.0, seed=11)
     fits = []
     for density, seed in ((1.0, 5), (8.0, 6)):
@@ -141,18 +140,7 @@ def test_the_rigid_fit_does_not_follow_the_triangulation(reference):
         p2p = synthetic.ground_truth_p2p(ref, shape)
         fits.append(align.reference_rotation(shape.mesh, ref.mesh, resolve_facing=False,
                                              intrinsic=p2p))
-    assert angle(fits[0].rotation @ fits[1].rotation.T) < 2.5
-
-
-def test_transported_weights_count_the_reference_vertices(reference):
-    # a copy of the reference with its vertices in another order: each vertex's weight
-    # is its reference vertex's, uniform, as the vertex-counted fits the models learned
-    # their frames from
-    perm = np.random.default_rng(0).permutation(reference.n_vertices)
-    inv = np.argsort(perm)
-    copy = reference.replace(vertices=reference.vertices[perm], faces=inv[reference.faces])
-    w = align.transported_weights(copy, reference, perm)
-    np.testing.assert_allclose(w, 1.0 / reference.n_vertices, rtol=1e-9)
+    assert angle(fits[0].rotation @ fits[1].rotation.T) < 1.5
 
 
 def test_weighted_quantile_and_disagreement(reference):
