@@ -84,3 +84,19 @@ def test_a_killed_run_leaves_sound_entries_and_the_rerun_does_the_rest(tmp_path,
     assert f"{len(every) - len(todo)} of {len(every)} shapes already" in out
     assert f"in {len(todo)} jobs" in out
     assert preprocess.missing(every, DATA, tmp_path, cache) == []
+
+
+def test_jobs_run_on_an_existing_scheduler(tmp_path):
+    # `--scheduler ADDRESS`: a cluster started elsewhere (here, in this process), whose
+    # workers see the same folders; it is left running for its owner
+    from dask.distributed import LocalCluster
+
+    synthetic.write_dataset(tmp_path / "GEN", n_shapes=3, n_vertices=500, n_test=1)
+    cache = tmp_path / "cache"
+    every = preprocess.jobs(DATA, tmp_path)
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
+                      dashboard_address=None) as cluster:
+        done = preprocess.run(every, DATA, tmp_path, cache, scheduler=cluster.scheduler_address)
+        assert cluster.scheduler.status.name == "running"  # not closed by the run
+    assert sorted(name for name, _ in done) == sorted(j.name for j in every)
+    assert preprocess.missing(every, DATA, tmp_path, cache) == []
