@@ -88,7 +88,10 @@ class OptimConfig:
     keep_checkpoints: how many to keep (0: all, for error-versus-steps curves); solver /
     alpha: the fmap layer in the loss, `fmap.solve_penalised`'s mask ('none': the paper's
     plain lstsq; 'resolvent' or 'laplacian': the regularised layer) and weight; devices:
-    how many devices the batch is split over (data parallel, `train.data_mesh`; 1: one)."""
+    how many devices the batch is split over (data parallel, `train.data_mesh`; 1: one);
+    init: a saved model or run folder (relative to the working directory) whose network
+    parameters start a new run (fine-tuning; '' the default: a seeded random start), with a
+    fresh optimiser; a resumed run takes its checkpoint instead."""
 
     steps: int = 10000
     batch: int = 8
@@ -100,6 +103,7 @@ class OptimConfig:
     solver: str = "none"
     alpha: float = 1.0
     devices: int = 1
+    init: str = ""
 
 
 @dataclasses.dataclass(frozen=True)

@@ -285,6 +285,8 @@ def fit(config, shapes, run_dir, progress: bool = True, stop_after: int | None =
     start = manager.latest_step() or 0
     if start:  # the checkpoint holds one copy, whatever the device count it was saved on
         state = manager.restore(start, args=ocp.args.StandardRestore(state))
+    elif opt.init:
+        state = TrainState(*_initial_params(opt.init, config, state.params, tx))
     if mesh is not None:
         state = replicate(state, mesh)
     log_path = run_dir / "log.jsonl"
@@ -342,6 +344,21 @@ def fit(config, shapes, run_dir, progress: bool = True, stop_after: int | None =
     if bar is not None:
         bar.close()
     return state
+
+
+def _initial_params(folder: str, config, fresh, tx):
+    """(params of the model in `folder`, a fresh optimiser state, step 0) for `train.init`;
+    `InputError` names the folder when its network differs from `config.net` (`fresh`:
+    the randomly initialised params, whose tree the loaded ones must have)."""
+    from fmapjax.model import load
+
+    model = load(folder)
+    if model.config.net != config.net or (jax.tree_util.tree_structure(model.params)
+                                          != jax.tree_util.tree_structure(fresh)):
+        raise InputError(f"train.init {folder}: its network differs from this config's "
+                         "[net] section; fine-tuning needs the same network")
+    params = jax.tree_util.tree_map(lambda a, b: jnp.asarray(a, b.dtype), model.params, fresh)
+    return params, tx.init(params), jnp.zeros((), jnp.int32)
 
 
 def load_params(run_dir, step: int | None = None, tx: optax.GradientTransformation | None = None):

@@ -163,6 +163,26 @@ def test_killed_run_resumes_to_the_same_parameters(gen_root, tmp_path):
     assert steps == sorted(steps) and steps[-1] == 8 and len(steps) == len(set(steps))
 
 
+def test_a_run_can_start_from_another_runs_network(gen_root, tmp_path):
+    cfg = C.load(None, TINY + ["train.steps=3", 'name="first"'])
+    shapes = prepare.prepare(cfg.data, "train", gen_root, tmp_path / "cache")
+    first = train.fit(cfg, shapes, tmp_path / "first", progress=False)
+    init = f'train.init="{tmp_path / "first"}"'
+    tuned = C.load(None, TINY + ["train.steps=3", "train.checkpoint_every=1", init])
+    start = train.fit(tuned, shapes, tmp_path / "tuned", progress=False, stop_after=0)
+    assert _leaves_equal(start.params, first.params) and int(start.step) == 0
+    scratch = train.fit(C.load(None, TINY + ["train.steps=3"]), shapes, tmp_path / "scratch",
+                        progress=False, stop_after=0)
+    assert not _leaves_equal(scratch.params, first.params)
+    # a resumed run takes its own checkpoint, not the init
+    train.fit(tuned, shapes, tmp_path / "tuned", progress=False, stop_after=2)
+    again = train.fit(tuned, shapes, tmp_path / "tuned", progress=False, stop_after=0)
+    assert int(again.step) == 2 and not _leaves_equal(again.params, first.params)
+    other = C.load(None, TINY + ["net.nsample=[4,4,4,4]", init])
+    with pytest.raises(InputError, match="first: its network differs"):
+        train.fit(other, shapes, tmp_path / "other", progress=False, stop_after=0)
+
+
 def test_train_and_eval_end_to_end(gen_root, tmp_path, capsys):
     cfg_file = tmp_path / "tiny.toml"
     cfg_file.write_text('name = "tiny"\n')
