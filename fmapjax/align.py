@@ -27,6 +27,8 @@ with a model `learned_rotation` and `agreement_rotation`. The rigid-frame type
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from fmapjax.errors import InputError
@@ -35,7 +37,14 @@ from fmapjax.frames import (HALF_TURN, IDENTITY, Alignment, apply, kabsch, neare
 from fmapjax.mesh import Mesh, face_areas, rotation_matrix
 from fmapjax.model import Model
 from fmapjax.pipeline import (AxiomaticConfig, fmap_energy, match_axiomatic, match_projections)
-from fmapjax.data.prepare import turned
+from fmapjax.quality import farthest_vertices
+from fmapjax.spectral import Spectrum
+from fmapjax.data.prepare import Shape, turned
+
+# Vertices the frame searches read their maps on (`on_samples`): ZoomOut between two 5k-vertex
+# meshes costs (5000 / 1000)² = 25× the nearest-neighbour work of one between their samples,
+# and a rigid fit or a mean gap over 1000 spread points moves little.
+SAMPLES = 1000
 
 
 def vertex_weights(mesh: Mesh) -> np.ndarray:
@@ -43,6 +52,36 @@ def vertex_weights(mesh: Mesh) -> np.ndarray:
     w = np.zeros(mesh.n_vertices)
     np.add.at(w, mesh.faces.ravel(), np.repeat(face_areas(mesh.vertices, mesh.faces) / 3, 3))
     return w / w.sum()
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Samples:
+    """A prepared shape read at `SAMPLES` of its vertices (`on_samples`).
+
+    idx: (m,) the vertices, spread over the surface (farthest points); spectrum: the
+    shape's eigenpairs at those vertices (evals as the shape has them, evecs (m, k)), each
+    sample standing for the vertices nearest it, its mass their area, so that
+    `spectrum.evecs_trans` integrates over the surface; counts: (m,) how many vertices
+    each stands for (a fit weighted by them counts vertices, as the full one did); areas:
+    (m,) their area, summing to the shape's."""
+
+    idx: np.ndarray
+    spectrum: Spectrum
+    counts: np.ndarray
+    areas: np.ndarray
+
+
+def on_samples(shape: Shape, count: int = SAMPLES) -> Samples:
+    """`shape` (prepared, unit area) read at `count` spread vertices (all of a smaller
+    mesh); the same for any rigid turn of it."""
+    from scipy.spatial import cKDTree
+
+    mesh = shape.mesh
+    idx = farthest_vertices(mesh, count)
+    owner = cKDTree(mesh.vertices[idx]).query(mesh.vertices)[1]
+    areas = np.bincount(owner, vertex_weights(mesh), minlength=len(idx))
+    counts = np.bincount(owner, minlength=len(idx)).astype(np.float64)
+    return Samples(idx, Spectrum(shape.evals, shape.evecs[idx], areas), counts, areas)
 
 
 # --------------------------------------------------------------------------------------
@@ -190,6 +229,7 @@ def learned_rotation(mesh: Mesh, alignment: Alignment, reference: Mesh,
     ref = model.prepare(name, reference, reference_alignment, cache_dir, zoomout_k)
     A_ref = model.projection(ref)
     start = model.prepare("shape", mesh, alignment, cache_dir, zoomout_k)  # decomposed once
+    ref_at, at = on_samples(ref), on_samples(start)
 
     def project(a: Alignment):
         shape = turned(start, a.rotation @ alignment.rotation.T)
@@ -202,11 +242,13 @@ def learned_rotation(mesh: Mesh, alignment: Alignment, reference: Mesh,
     def refine(a: Alignment) -> tuple[Alignment, float]:
         for _ in range(iterations):
             shape, A = project(a)
-            p2p = match_projections(A_ref, ref, A, shape, options, zoomout_k)[2]
+            p2p = match_projections(A_ref, ref_at.spectrum, A, at.spectrum, options,
+                                    zoomout_k)[2]
             # Every vertex counts alike, as in the fits the models learned their frames
             # from: weighted by area, FAUST_r's twisted pose 8 lands 12° from that frame
             # and the learned maps of FAUST_r's own meshes get worse (docs/LAB_NOTES.md).
-            R = kabsch(shape.mesh.vertices, ref.mesh.vertices[p2p])
+            R = kabsch(shape.mesh.vertices[at.idx], ref.mesh.vertices[ref_at.idx[p2p]],
+                       at.counts)
             a = Alignment(R @ a.rotation, a.confidence, a.method)
         return a, energy_at(a)
 
@@ -315,17 +357,19 @@ def agreement_rotation(mesh: Mesh, alignment: Alignment,
     start = model.prepare("shape", mesh, alignment, cache_dir, zoomout_k)
     if intrinsic is None:
         intrinsic = [match_axiomatic(r.mesh, start.mesh, cache_dir=cache_dir).best for r in refs]
-    weights = vertex_weights(start.mesh)  # a mean over the surface, not the vertex list
+    at, refs_at = on_samples(start), [on_samples(r) for r in refs]
     n = int(span // step)
     yaws = step * np.arange(-n, n + 1)  # yaws[n] = 0: the alignment as given
     curve = []
     for yaw in yaws:
         shape = turned(start, rotation_matrix("y", yaw))
         A = model.projection(shape)
+        # a mean over the surface, not the vertex list: each sample weighs its area
         curve.append(np.mean([
-            map_disagreement(match_projections(A_ref, r, A, shape, model.config.eval,
-                                               zoomout_k)[2], x, r.mesh.vertices, weights)
-            for A_ref, r, x in zip(A_refs, refs, intrinsic)]))
+            map_disagreement(r_at.idx[match_projections(A_ref, r_at.spectrum, A, at.spectrum,
+                                                        model.config.eval, zoomout_k)[2]],
+                             x[at.idx], r.mesh.vertices, at.areas)
+            for A_ref, r, r_at, x in zip(A_refs, refs, refs_at, intrinsic)]))
     curve = np.array(curve)
     table = np.stack([yaws, curve], axis=1)
     kept = curve[n]
