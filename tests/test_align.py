@@ -153,3 +153,29 @@ def test_weighted_quantile_and_disagreement(reference):
     w[[3, 7]] = 1.0  # a mean over those two vertices alone
     assert np.isclose(align.map_disagreement(same, one, v, w),
                       np.linalg.norm(v[[3, 7]] - v[0], axis=1).mean())
+
+
+def test_samples_integrate_over_the_surface_and_keep_the_vertex_count(tmp_path):
+    # A limb 8x denser on one side, read at 300 spread vertices: the samples' masses are
+    # areas (they sum to the unit area and integrate the low eigenfunctions as the full
+    # mass does), their counts the vertices they stand for; both the same for a turned copy.
+    from fmapjax.config import DataConfig
+    from fmapjax.data import prepare
+
+    limb = synthetic.limb(3000, angle=30.0, seed=6, density=8.0).mesh
+    shape = prepare.prepare_shape("s", limb, align.IDENTITY, DataConfig(dataset="g", k=10),
+                                  tmp_path)
+    at = align.on_samples(shape, 300)
+    assert len(np.unique(at.idx)) == 300
+    assert np.isclose(at.areas.sum(), 1.0) and at.counts.sum() == limb.n_vertices
+    gram = at.spectrum.evecs_trans[:6] @ at.spectrum.evecs[:, :6]
+    assert np.abs(gram - np.eye(6)).max() < 0.1, gram.round(3)
+    # each sample stands for the vertices nearest it: their number and their area
+    v = shape.mesh.vertices
+    owner = ((v[:, None] - v[at.idx][None]) ** 2).sum(-1).argmin(1)
+    np.testing.assert_array_equal(at.counts, np.bincount(owner, minlength=300))
+    np.testing.assert_allclose(at.areas, np.bincount(owner, align.vertex_weights(shape.mesh),
+                                                     minlength=300))
+    R = M.random_rotation(np.random.default_rng(1))
+    turned = align.on_samples(prepare.turned(shape, R), 300)
+    np.testing.assert_array_equal(turned.idx, at.idx)
