@@ -1,6 +1,9 @@
 """The shipped checkpoints, each params as float16 msgpack, the config they were trained
 with and meta.json with the command and figures: `faust_cpu/`, the full-shape model
-(`load()` gives it as a `model.Model`), and `shrec16_partial/`, the partial model
+(`load()` gives it as a `model.Model`; since 2026-12-18 the one below fine-tuned on points
+drawn on the surface), `faust_cpu_vertices/`, the full-shape model shipped before it
+(vertex input; `fmapjax match --checkpoint fmapjax/pretrained/faust_cpu_vertices`, and the
+start of `experiments/faust_surface_ft.toml`), and `shrec16_partial/`, the partial model
 (`model.SHIPPED_PARTIAL`, what `fmapjax match --partial` loads)."""
 
 from __future__ import annotations
