@@ -214,8 +214,9 @@ def learned_rotation(mesh: Mesh, alignment: Alignment, reference: Mesh,
                      cache_dir=None) -> Alignment:
     """Refine `alignment` (from `reference_rotation`, say) with a trained feature network:
     map the shape to the aligned reference with the learned pipeline (sampled features on
-    the shape as currently turned, the model's fmap solve, ZoomOut to `zoomout_k`), fit a
-    rotation by Kabsch on every matched point, and repeat `iterations` times.
+    the shape as currently turned, the model's fmap solve, ZoomOut to `zoomout_k` between
+    the two shapes' `SAMPLES` spread vertices), fit a rotation by Kabsch on the matched
+    samples, each weighted by the vertices it stands for, and repeat `iterations` times.
 
     Why: the axiomatic map behind `reference_rotation` is good on the torso but not on the
     limbs, so it is fitted on the best-matched half and is biased on twisted poses (FAUST_r's
@@ -332,7 +333,8 @@ def agreement_rotation(mesh: Mesh, alignment: Alignment,
     and turn it about up where they refute it.
 
     For each yaw about up within ±`span`° of `alignment`, in `step`° steps, the learned maps
-    (features on the shape so turned, ZoomOut to `zoomout_k`) to each aligned reference are
+    (features on the shape so turned, ZoomOut to `zoomout_k` between `SAMPLES` spread
+    vertices, `on_samples`) to each aligned reference are
     compared with the axiomatic maps to the same references (`map_disagreement` on the
     unit-area reference, averaged over the references). The alignment is kept unless its
     disagreement exceeds `ratio` × the lowest in the window; then the yaw of the lowest wins.
