@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from fmapjax.config import ExperimentConfig, from_dict, to_dict
+from fmapjax.config import ExperimentConfig, to_dict
 from fmapjax.data.prepare import Shape, prepare_shape
 from fmapjax.errors import InputError
 from fmapjax.files import atomic_write, atomic_write_text
@@ -153,20 +153,14 @@ def save(model: Model, folder, meta: dict) -> None:
 def load(path=None, step: int | None = None) -> Model:
     """The shipped model (path None), a saved model folder, or a training run's checkpoint
     (latest unless `step`). Errors name the folder."""
-    import jax
-    import jax.numpy as jnp
-
     folder = SHIPPED if path is None else Path(path)
     label = "the shipped pretrained model" if path is None else str(path)
     if is_saved(folder):
         if step is not None:
             raise InputError(f"{folder}: a saved model holds one step; a step does not apply")
-        from flax import serialization
+        from fmapjax.train import load_saved
 
-        raw = serialization.msgpack_restore((folder / "params.msgpack").read_bytes())
-        params = jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float32), raw)
-        config = from_dict(json.loads((folder / "config.json").read_text()), str(folder))
-        return Model(params, config, label)
+        return Model(*load_saved(folder), label)
     if path is None:
         raise InputError(f"{folder}: the shipped model is missing (params.msgpack, config.json)")
     from fmapjax.train import load_params

@@ -350,15 +350,32 @@ def _initial_params(folder: str, config, fresh, tx):
     """(params of the model in `folder`, a fresh optimiser state, step 0) for `train.init`;
     `InputError` names the folder when its network differs from `config.net` (`fresh`:
     the randomly initialised params, whose tree the loaded ones must have)."""
-    from fmapjax.model import load
+    from pathlib import Path
 
-    model = load(folder)
-    if model.config.net != config.net or (jax.tree_util.tree_structure(model.params)
-                                          != jax.tree_util.tree_structure(fresh)):
+    saved = (Path(folder) / "params.msgpack").is_file()
+    params, trained = load_saved(folder) if saved else load_params(folder)
+    if trained.net != config.net or (jax.tree_util.tree_structure(params)
+                                     != jax.tree_util.tree_structure(fresh)):
         raise InputError(f"train.init {folder}: its network differs from this config's "
                          "[net] section; fine-tuning needs the same network")
-    params = jax.tree_util.tree_map(lambda a, b: jnp.asarray(a, b.dtype), model.params, fresh)
+    params = jax.tree_util.tree_map(lambda a, b: jnp.asarray(a, b.dtype), params, fresh)
     return params, tx.init(params), jnp.zeros((), jnp.int32)
+
+
+def load_saved(folder):
+    """(params as float32, config) of a saved model folder (params.msgpack, config.json, as
+    `fmapjax.model.save` writes them)."""
+    import json
+    from pathlib import Path
+
+    from flax import serialization
+
+    from fmapjax.config import from_dict
+
+    folder = Path(folder)
+    raw = serialization.msgpack_restore((folder / "params.msgpack").read_bytes())
+    params = jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float32), raw)
+    return params, from_dict(json.loads((folder / "config.json").read_text()), str(folder))
 
 
 def load_params(run_dir, step: int | None = None, tx: optax.GradientTransformation | None = None):
