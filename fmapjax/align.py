@@ -37,7 +37,7 @@ from fmapjax.frames import (HALF_TURN, IDENTITY, Alignment, apply, kabsch, neare
 from fmapjax.mesh import Mesh, face_areas, rotation_matrix
 from fmapjax.model import Model
 from fmapjax.pipeline import (AxiomaticConfig, fmap_energy, match_axiomatic, match_projections)
-from fmapjax.quality import farthest_vertices
+from fmapjax.quality import farthest_vertices, orientation_share
 from fmapjax.spectral import Spectrum
 from fmapjax.data.prepare import Shape, turned
 
@@ -186,9 +186,11 @@ def reference_rotation(mesh: Mesh, reference: Mesh, reference_alignment: Alignme
     """Rotation putting `mesh` in the frame of `reference` (itself put in the common frame
     by `reference_alignment`), from an axiomatic point map between the two.
 
-    resolve_facing: settle the facing sign with `toe_offset` (for humans; turn off for
-    other classes). Confidence: the share of matched points within 10% of the shape's size
-    after the fit. `config`: the `AxiomaticConfig` of the map (default settings).
+    resolve_facing: settle the facing sign of a fit to a left–right flipped map (for
+    humans; turn off for other classes): the half turn about up where `toe_offset` says the
+    fitted shape faces backwards *and* the map reverses orientation
+    (`quality.orientation_share` < 0.5). Confidence: the share of matched points within 10%
+    of the shape's size after the fit. `config`: the `AxiomaticConfig` of the map (default settings).
     intrinsic: that map, (n,) vertex of `reference` for each vertex of `mesh`, if already
     computed (`match_axiomatic(reference, mesh).best`: it does not depend on the frames)."""
     ref = apply(reference, reference_alignment)
@@ -200,9 +202,13 @@ def reference_rotation(mesh: Mesh, reference: Mesh, reference_alignment: Alignme
     method = f"reference:{name}"
     if resolve_facing:
         # A left–right flipped map (the symmetric flip intrinsic maps are prone to) fits
-        # best as a half turn about the up axis: the feet decide which way is forward.
+        # best as a half turn about the up axis: the feet decide which way is forward. The
+        # feet alone are no judge: on 55 FAUST_r and SCAPE_a test pairs they turned 9 right
+        # fits around and 1 wrong one, while no map there reversed orientation
+        # (docs/LAB_NOTES.md, "The toe flip").
         x = (mesh.vertices - (w[:, None] * mesh.vertices).sum(0)) @ R.T
-        if toe_offset(x, w, np.array([0.0, 1, 0]), np.array([0.0, 0, 1])) < 0:
+        if toe_offset(x, w, np.array([0.0, 1, 0]), np.array([0.0, 0, 1])) < 0 \
+                and orientation_share(p2p, ref, mesh) < 0.5:
             R = HALF_TURN @ R
             method += "+toe-flip"
     return Alignment(R, inlier_share, method)

@@ -179,3 +179,39 @@ def test_samples_integrate_over_the_surface_and_keep_the_vertex_count(tmp_path):
     R = M.random_rotation(np.random.default_rng(1))
     turned = align.on_samples(prepare.turned(shape, R), 300)
     np.testing.assert_array_equal(turned.idx, at.idx)
+
+
+def _with_feet(push: float):
+    """A generated limb in its own frame with its lowest 4% of height pushed along z."""
+    m = synthetic.limb(1400, angle=30.0, seed=3).mesh
+    x = m.vertices.copy()
+    t = (x[:, 1] - x[:, 1].min()) / np.ptp(x[:, 1])
+    x[t < 0.04, 2] += push
+    shape = m.replace(vertices=x)
+    w = align.vertex_weights(shape)
+    toe = align.toe_offset(x - (w[:, None] * x).sum(0), w, np.array([0.0, 1, 0]),
+                           np.array([0.0, 0, 1]))
+    return shape, toe
+
+
+def test_the_toe_flip_needs_a_map_that_reverses_orientation():
+    # feet that vote "facing backwards", matched to themselves by the identity map: the fit
+    # is the identity and the feet must not turn it (on FAUST_r / SCAPE_a test pairs they
+    # turned 9 right fits around)
+    back, toe = _with_feet(-0.05)
+    assert toe < -0.01
+    same = np.arange(back.n_vertices)
+    kept = align.reference_rotation(back, back, intrinsic=same)
+    assert angle(kept.rotation) < 1.0 and "toe-flip" not in kept.method
+    # feet forward; the mirror image (x -> -x, faces reversed so that both stay outward)
+    # matched by the same indices is a left-right flipped map, which reverses orientation
+    # and fits as a half turn about up (feet backwards): that one is turned back
+    ahead, toe = _with_feet(0.05)
+    assert toe > 0.01
+    mirror = ahead.replace(vertices=ahead.vertices * np.array([-1.0, 1, 1]),
+                           faces=ahead.faces[:, ::-1])
+    flipped = align.reference_rotation(mirror, ahead, intrinsic=same)
+    assert "toe-flip" in flipped.method
+    assert angle(flipped.rotation) < 30.0
+    unchecked = align.reference_rotation(mirror, ahead, intrinsic=same, resolve_facing=False)
+    assert angle(unchecked.rotation @ frames.HALF_TURN.T) < 30.0
