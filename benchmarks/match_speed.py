@@ -7,8 +7,9 @@ One process per pair, as a user's script runs them, alternating fmapjax and pyFM
 FAUST_r pair (5000 vertices each), both with the machine's default threads:
 - fmapjax: `fmapjax match SRC TGT --out P` (the default: learned and axiomatic maps,
   automatic alignment, ZoomOut), with a cache folder of its own per run, so each run
-  decomposes its meshes as for a user's new scans; XLA's compiled programs are those kept
-  by one earlier warm-up run (what any second use of the command finds);
+  decomposes its meshes as for a user's new scans; XLA's compiled programs and fmapjax's
+  traced ones (`fmapjax.programs`) are those kept by one earlier warm-up run (what any
+  second use of the command finds);
 - pyFM 1.3.1 (`pyfm_runner.py`, its README Quickstart: 150 eigenpairs, WKS, fit, ZoomOut
   30 -> 110), in its own venv.
 Wall times of the whole process; the stages from each tool's own report. Then --many
@@ -75,7 +76,8 @@ with tempfile.TemporaryDirectory() as tmp:
     for n, pair in enumerate(args.pairs):
         i, j = map(int, pair.split(":"))
         cache = tmp / f"cache{n}"
-        shutil.copytree(warm / "xla", cache / "xla")
+        for kept in ("xla", "programs"):  # what the warm-up kept; no spectra
+            shutil.copytree(warm / kept, cache / kept)
         fj_wall, fj_out = run([fmapjax_exe, "--cache-dir", str(cache), "match", off(i), off(j),
                                "--out", str(tmp / f"fj{n}")])
         py_wall, _ = run([args.pyfm_python, str(here / "pyfm_runner.py"), str(root),
@@ -103,7 +105,8 @@ with tempfile.TemporaryDirectory() as tmp:
         listing = tmp / "pairs.txt"
         listing.write_text("".join(f"{off(a)} {off(b)}\n" for a, b in pairs))
         cache = tmp / "cache_many"
-        shutil.copytree(warm / "xla", cache / "xla")
+        for kept in ("xla", "programs"):  # what the warm-up kept; no spectra
+            shutil.copytree(warm / kept, cache / kept)
         fj_wall, fj_out = run([fmapjax_exe, "--cache-dir", str(cache), "match", "--pairs",
                                str(listing), "--out", str(tmp / "many")])
         py_wall, _ = run([args.pyfm_python, str(here / "pyfm_runner.py"), str(root),

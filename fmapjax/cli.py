@@ -604,7 +604,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _keep_compiled_programs(cache_dir) -> None:
     """Keep XLA's compiled programs between runs (JAX's persistent cache) in CACHE/xla,
-    unless JAX_COMPILATION_CACHE_DIR says where (JAX_ENABLE_COMPILATION_CACHE=false: off).
+    unless JAX_COMPILATION_CACHE_DIR says where (JAX_ENABLE_COMPILATION_CACHE=false: off),
+    and the traced programs of `fmapjax.programs.kept` functions in CACHE/programs
+    (FMAPJAX_KEEP_PROGRAMS=0: not those).
     Every program is kept, however quick to compile: a repeated `match` of two
     5000-vertex meshes on the 2-core CPU took 26–29 s without the cache, ~22 s keeping only
     those over JAX's default 1 s, 11–12 s keeping all (docs/RESULTS.md); ~2 MB a mesh size."""
@@ -614,10 +616,14 @@ def _keep_compiled_programs(cache_dir) -> None:
 
     from fmapjax.spectral import default_cache_dir
 
+    from fmapjax import programs
+
+    root = Path(cache_dir or default_cache_dir())
+    if os.environ.get("FMAPJAX_KEEP_PROGRAMS", "1") != "0":
+        programs.keep_in(root / "programs")  # traced programs: no tracing in a later process
     if os.environ.get("JAX_COMPILATION_CACHE_DIR"):
         return
-    jax.config.update("jax_compilation_cache_dir",
-                      str(Path(cache_dir or default_cache_dir()) / "xla"))
+    jax.config.update("jax_compilation_cache_dir", str(root / "xla"))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     # JAX's default also turns on XLA's GPU autotuning cache, whose path under the cache
     # folder enters every program's key: a copied or moved cache folder then never hits.

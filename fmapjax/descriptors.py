@@ -77,11 +77,16 @@ def orientation_operators(descr, evecs, vertices, faces) -> jax.Array:
     import numpy as np
 
     grad, n, face_area = face_gradient_basis(np.asarray(vertices), np.asarray(faces))
-    grad, n, face_area = jnp.asarray(grad), jnp.asarray(n), jnp.asarray(face_area)
+    return orientation_operators_on(descr, evecs, grad, n, face_area, faces)
+
+
+def orientation_operators_on(descr, evecs, grad, normals, face_area, faces) -> jax.Array:
+    """`orientation_operators` from the faces' gradient basis (`face_gradient_basis`):
+    grad (m, 3, 3), normals (m, 3), face_area (m,), faces (m, 3). Pure JAX, so it traces."""
     phi_f = evecs[faces]  # (m, 3, k)
     grad_phi = jnp.einsum("mad,mak->mdk", grad, phi_f)  # (m, 3, k): ∇φ_j per face
     grad_f = jnp.einsum("mad,mat->mdt", grad, descr[faces])  # (m, 3, t)
-    rot = jnp.cross(n[:, :, None], grad_f, axisa=1, axisb=1, axisc=1)  # (m, 3, t)
+    rot = jnp.cross(normals[:, :, None], grad_f, axisa=1, axisb=1, axisc=1)  # (m, 3, t)
     inner = jnp.einsum("mdt,mdk->mtk", rot, grad_phi)  # (m, t, k)
     weighted_phi = face_area[:, None] * phi_f.mean(1)  # (m, k)
     return jnp.einsum("mi,mtj->tij", weighted_phi, inner)

@@ -19,6 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from fmapjax import programs
 from fmapjax.errors import InputError
 
 
@@ -91,7 +92,7 @@ def solve_regularised(A: jax.Array, B: jax.Array, mask: jax.Array, alpha: float)
     return spd_solve(systems, rhs)
 
 
-@jax.jit  # one compile per shape: the loop body is a new closure at each trace
+@programs.kept  # one compile per shape: the loop body is a new closure at each trace
 def spd_solve(M: jax.Array, b: jax.Array) -> jax.Array:
     """x (..., n) with M x = b for symmetric positive definite M (..., n, n), by Gauss–Jordan
     elimination without pivoting (stable for SPD), in plain XLA ops.
@@ -125,7 +126,7 @@ def solve_penalised(A: jax.Array, B: jax.Array, evals1: jax.Array, evals2: jax.A
     return _solve_penalised(A, B, evals1, evals2, mask, alpha)
 
 
-@functools.partial(jax.jit, static_argnames="mask")  # eager, it was ~40 small dispatches
+@programs.kept(static_argnames="mask")  # eager, it was ~40 small dispatches
 def _solve_penalised(A, B, evals1, evals2, mask: str, alpha):
     if mask == "none":
         return solve(A, B)
@@ -175,7 +176,7 @@ def solve_quadratic(A, B, mask=None, alpha=0.0, ops1=None, ops2=None, beta=0.0):
 # Point-to-point maps
 
 
-@functools.partial(jax.jit, static_argnames=("chunk", "block"))
+@programs.kept(static_argnames=("chunk", "block"))
 def nn_query(x: jax.Array, y: jax.Array, chunk: int = 1024, block: int = 128) -> jax.Array:
     """(m,) index of the nearest row of x (n, k) for each row of y (m, k), Euclidean; the
     lowest index among equally near rows.

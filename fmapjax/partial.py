@@ -19,12 +19,12 @@ full shape's factor to unit area), or the rank would be meaningless.
 
 from __future__ import annotations
 
-import functools
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from fmapjax import programs
 from fmapjax.errors import InputError
 from fmapjax.fmap import check_finite, default_chunk, from_p2p, nn_query
 
@@ -116,7 +116,7 @@ def zoomout_schedule(evals_partial, evals_full, k0: int, k_final: int, step: int
         k = min(k + step, k_final)
 
 
-@functools.partial(jax.jit, static_argnames=("schedule", "chunk"))
+@programs.kept(static_argnames=("schedule", "chunk"))
 def _zoomout(C12, evecs_full, evecs_partial, evecs_trans_partial, schedule, chunk):
     p2p_21 = nn_query(evecs_full[:, : C12.shape[1]] @ C12.T, evecs_partial[:, : C12.shape[0]],
                       chunk=chunk)

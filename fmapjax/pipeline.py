@@ -18,7 +18,7 @@ import time
 import jax.numpy as jnp
 import numpy as np
 
-from fmapjax import descriptors, fmap, partial, zoomout
+from fmapjax import descriptors, fmap, partial, programs, zoomout
 from fmapjax.config import EvalConfig
 from fmapjax.data.prepare import PartialPair, Shape, draw
 from fmapjax.mesh import Mesh, normalise
@@ -78,16 +78,30 @@ def fit_axiomatic(mesh1: Mesh, s1: Spectrum, mesh2: Mesh, s2: Spectrum,
     k, kd = config.k, config.k_descr
     parts = []
     for mesh, spec in ((mesh1, s1), (mesh2, s2)):
-        evecs, mass = jnp.asarray(spec.evecs), jnp.asarray(spec.mass)
-        d = descriptors.wks(jnp.asarray(spec.evals[:kd]), evecs[:, :kd],
-                            config.n_descr)[:, :: config.descr_step]
-        d = descriptors.normalise(d, mass)
-        coefs = fmap.project(jnp.asarray(spec.evecs_trans), d, k)
-        mult = descriptors.multiplication_operators(d, evecs[:, :k], mass)
-        orient = descriptors.orientation_operators(d, evecs[:, :k], mesh.vertices, mesh.faces)
-        parts.append((coefs, mult, orient))
-    (A, X_d, X_o), (B, Y_d, Y_o) = parts
-    ev1, ev2 = jnp.asarray(s1.evals[:k]), jnp.asarray(s2.evals[:k])
+        grad, normals, face_area = descriptors.face_gradient_basis(mesh.vertices, mesh.faces)
+        parts += _shape_terms(spec.evals[:kd], spec.evecs[:, :max(k, kd)], spec.mass,
+                              spec.evecs_trans[:k], grad, normals, face_area, mesh.faces,
+                              k=k, n_descr=config.n_descr, step=config.descr_step)
+    return _fit_terms(*parts, s1.evals[:k], s2.evals[:k], config)
+
+
+# One program each (kept between processes): eagerly, these were ~110 small programs, each
+# compiled, or read from XLA's cache, in every new process.
+@programs.kept(static_argnames=("k", "n_descr", "step"))
+def _shape_terms(evals, evecs, mass, evecs_trans, grad, normals, face_area, faces, *, k: int,
+                 n_descr: int, step: int):
+    """(coefs (k, t), multiplication operators (t, k, k), orientation operators (t, k, k)) of
+    one shape's normalised WKS: evals (kd,), evecs (n, ≥ k, kd), mass (n,), evecs_trans
+    (k, n), the faces' gradient basis (`descriptors.face_gradient_basis`), faces (m, 3)."""
+    d = descriptors.wks(evals, evecs[:, :len(evals)], n_descr)[:, ::step]
+    d = descriptors.normalise(d, mass)
+    return (evecs_trans @ d, descriptors.multiplication_operators(d, evecs[:, :k], mass),
+            descriptors.orientation_operators_on(d, evecs[:, :k], grad, normals, face_area,
+                                                 faces))
+
+
+@programs.kept(static_argnums=8)
+def _fit_terms(A, X_d, X_o, B, Y_d, Y_o, ev1, ev2, config: AxiomaticConfig):
     mask = fmap.penalty_mask(config.mask, ev1, ev2)
     w = jnp.array([config.w_descr, config.w_lap, config.w_dcomm, config.w_orient])
     w = w / w.sum() / term_scales(A, B, mask, (X_d, Y_d), (X_o, Y_o))

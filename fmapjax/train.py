@@ -374,7 +374,9 @@ def load_saved(folder):
 
     folder = Path(folder)
     raw = serialization.msgpack_restore((folder / "params.msgpack").read_bytes())
-    params = jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float32), raw)
+    # converted by NumPy, then moved in one transfer: jnp.asarray(a, float32) would compile
+    # a conversion program per leaf shape in every new process
+    params = jax.device_put(jax.tree_util.tree_map(lambda a: np.asarray(a, np.float32), raw))
     return params, from_dict(json.loads((folder / "config.json").read_text()), str(folder))
 
 

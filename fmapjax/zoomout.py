@@ -8,15 +8,14 @@ static sizes, so each step runs at its own size without masking.
 
 from __future__ import annotations
 
-import functools
-
 import jax
 
+from fmapjax import programs
 from fmapjax.errors import InputError
 from fmapjax.fmap import check_finite, default_chunk, from_p2p, nn_query
 
 
-@functools.partial(jax.jit, static_argnames=("k_final", "step", "chunk"))
+@programs.kept(static_argnames=("k_final", "step", "chunk"))
 def _zoomout(C12, evecs1, evecs2, evecs_trans2, k_final, step, chunk):
     k = C12.shape[0]
     while True:

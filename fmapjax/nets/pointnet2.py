@@ -12,7 +12,6 @@ arrays.
 
 from __future__ import annotations
 
-import functools
 from typing import Sequence
 
 import flax.linen as nn
@@ -20,6 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from fmapjax import programs
 from fmapjax.config import PointNet2Config
 from fmapjax.errors import InputError
 
@@ -435,7 +435,7 @@ class PointNet2(nn.Module):
 # Inference
 
 
-@functools.partial(jax.jit, static_argnums=0)
+@programs.kept(static_argnums=0)  # tracing it costs a new process ~2 s per input size
 def features(config: PointNet2Config, params, xyz: jax.Array) -> jax.Array:
     """Per-point features (n, d) of one shape's points xyz (n, 3), in the given order
     (the ball query depends on it: see `learned_features`)."""
@@ -483,9 +483,10 @@ def surface_features(config: PointNet2Config, params, xyz: np.ndarray, faces: np
     total = 0.0
     for r in range(samples):
         points = sample_surface(xyz, faces, n_points, np.random.default_rng([seed, r]))
-        f = features(config, params, jnp.asarray(points, jnp.float32))
+        f = np.asarray(features(config, params, jnp.asarray(points, jnp.float32)))
         dist, idx = cKDTree(points).query(xyz, k=3)
         w = 1.0 / np.maximum(dist, 1e-10)
         w = (w / w.sum(1, keepdims=True)).astype(np.float32)
-        total = total + (f[idx] * jnp.asarray(w)[..., None]).sum(1)
-    return total / samples
+        # in NumPy: as JAX ops each mesh size would compile its own small programs
+        total = total + np.einsum("nkd,nk->nd", f[idx], w)
+    return jnp.asarray(total / samples)
