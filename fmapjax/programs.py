@@ -10,9 +10,11 @@ folder and reads it back in later processes. Without a folder (library use, test
 the plain jit.
 
 A program's key: the function's module and name, the static arguments' repr, the dynamic
-arguments' tree structure, shapes and dtypes, jax's version and a hash of fmapjax's own
-source files, so that no edit to the package ever runs an old program. Inside a trace
-(jit, grad, vmap) the plain jit runs: exported programs carry no derivative here.
+arguments' tree structure, shapes and dtypes, the backend, jax's version and a hash of
+fmapjax's own source files, so that no edit to the package ever runs an old program. Inside
+a trace (jit, grad, vmap) the plain jit runs: exported programs carry no derivative here.
+A function jax cannot export (a custom call without a stability guarantee) runs as the
+plain jit too.
 """
 
 from __future__ import annotations
@@ -86,11 +88,17 @@ def kept(fun=None, *, static_argnums=(), static_argnames=()):
         signature = _signature(leaves)
         if signature is None:
             return jitted(*args, **kwargs)
-        key = hashlib.sha256(repr((fun.__module__, fun.__qualname__, sorted(fixed.items()),
-                                   sorted(kwargs.items()), str(tree), signature,
-                                   _source_hash())).encode()).hexdigest()[:40]
+        text = repr((fun.__module__, fun.__qualname__, sorted(fixed.items()),
+                     sorted(kwargs.items()), str(tree), signature, jax.default_backend(),
+                     _source_hash()))
+        key = hashlib.sha256(text.encode()).hexdigest()[:40]
         if key not in calls:
-            calls[key] = jax.jit(_exported(fun, len(args), fixed, kwargs, dynamic, key).call)
+            try:
+                calls[key] = jax.jit(_exported(fun, len(args), fixed, kwargs, dynamic, key).call)
+            except Exception:  # noqa: BLE001 - a program jax cannot export: traced as usual
+                calls[key] = None
+        if calls[key] is None:
+            return jitted(*args, **kwargs)
         return calls[key](*dynamic)
 
     return run
