@@ -57,3 +57,12 @@ def test_a_damaged_program_file_is_made_again(folder, rng):
     out = programs.kept(scaled_norms, static_argnums=2)(x, w, 2)
     np.testing.assert_allclose(out, (x ** 2).sum(1), rtol=1e-6)
     assert path.read_bytes() != b"not a program"
+
+
+def test_a_function_jax_cannot_export_runs_as_the_plain_jit(folder):
+    def host_square(x):  # a host callback has no exported form
+        return jax.pure_callback(lambda a: np.asarray(a) ** 2,
+                                 jax.ShapeDtypeStruct(x.shape, x.dtype), x)
+    x = jnp.arange(4.0)
+    np.testing.assert_allclose(programs.kept(host_square)(x), x ** 2)
+    assert not list(folder.iterdir())
