@@ -203,7 +203,7 @@ def reference_rotation(mesh: Mesh, reference: Mesh, reference_alignment: Alignme
     if resolve_facing:
         # A left–right flipped map (the symmetric flip intrinsic maps are prone to) fits
         # best as a half turn about the up axis: the feet decide which way is forward. The
-        # feet alone are no judge: on 55 FAUST_r and SCAPE_a test pairs they turned 9 right
+        # feet alone are no judge: on 55 FAUST_r and SCAPE_a test pairs they turned 12 right
         # fits around and 1 wrong one, while no map there reversed orientation
         # (docs/LAB_NOTES.md, "The toe flip").
         x = (mesh.vertices - (w[:, None] * mesh.vertices).sum(0)) @ R.T

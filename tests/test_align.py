@@ -197,7 +197,7 @@ def _with_feet(push: float):
 def test_the_toe_flip_needs_a_map_that_reverses_orientation():
     # feet that vote "facing backwards", matched to themselves by the identity map: the fit
     # is the identity and the feet must not turn it (on FAUST_r / SCAPE_a test pairs they
-    # turned 9 right fits around)
+    # turned 12 right fits around)
     back, toe = _with_feet(-0.05)
     assert toe < -0.01
     same = np.arange(back.n_vertices)
