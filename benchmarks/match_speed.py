@@ -77,7 +77,8 @@ with tempfile.TemporaryDirectory() as tmp:
         i, j = map(int, pair.split(":"))
         cache = tmp / f"cache{n}"
         for kept in ("xla", "programs"):  # what the warm-up kept; no spectra
-            shutil.copytree(warm / kept, cache / kept)
+            if (warm / kept).exists():  # FMAPJAX_KEEP_PROGRAMS=0 keeps no programs
+                shutil.copytree(warm / kept, cache / kept)
         fj_wall, fj_out = run([fmapjax_exe, "--cache-dir", str(cache), "match", off(i), off(j),
                                "--out", str(tmp / f"fj{n}")])
         py_wall, _ = run([args.pyfm_python, str(here / "pyfm_runner.py"), str(root),
@@ -106,7 +107,8 @@ with tempfile.TemporaryDirectory() as tmp:
         listing.write_text("".join(f"{off(a)} {off(b)}\n" for a, b in pairs))
         cache = tmp / "cache_many"
         for kept in ("xla", "programs"):  # what the warm-up kept; no spectra
-            shutil.copytree(warm / kept, cache / kept)
+            if (warm / kept).exists():  # FMAPJAX_KEEP_PROGRAMS=0 keeps no programs
+                shutil.copytree(warm / kept, cache / kept)
         fj_wall, fj_out = run([fmapjax_exe, "--cache-dir", str(cache), "match", "--pairs",
                                str(listing), "--out", str(tmp / "many")])
         py_wall, _ = run([args.pyfm_python, str(here / "pyfm_runner.py"), str(root),
