@@ -68,6 +68,34 @@ def test_library_match_equals_the_cli_on_generated_shapes(limb_files, tiny_model
         assert result.alignment_tgt is frames.IDENTITY
 
 
+def test_the_command_keeps_its_traced_programs_and_gives_the_same_maps(limb_files, tiny_model,
+                                                                       tmp_path):
+    # `fmapjax` as users run it (a process each): the first run writes its traced programs
+    # (fmapjax.programs), a second one reads them back and writes none, and the maps equal
+    # those of a run that keeps none
+    import os
+    import subprocess
+    import sys
+
+    src, tgt = limb_files
+    cache = tmp_path / "cache"
+
+    def run(out, keep="1"):
+        done = subprocess.run([sys.executable, "-m", "fmapjax.cli", "--cache-dir", str(cache),
+                               "match", str(src), str(tgt), "--checkpoint", str(tiny_model),
+                               "--out", str(tmp_path / out)], capture_output=True, text=True,
+                              env={**os.environ, "FMAPJAX_KEEP_PROGRAMS": keep})
+        assert done.returncode == 0, done.stderr[-2000:]
+        return np.load(tmp_path / f"{out}.npy")
+
+    first = run("a")
+    kept = sorted(p.name for p in (cache / "programs").iterdir())
+    assert {n.split("-")[0] for n in kept} >= {"features", "_zoomout", "_solve_penalised"}
+    np.testing.assert_array_equal(run("b"), first)
+    assert sorted(p.name for p in (cache / "programs").iterdir()) == kept
+    np.testing.assert_array_equal(run("c", keep="0"), first)
+
+
 def test_library_match_errors_name_the_argument(limb_files):
     with pytest.raises(InputError, match="method='lerned'"):
         fmapjax.match(*limb_files, method="lerned")
