@@ -66,6 +66,14 @@ def fmapjax_stages(stdout: str) -> list[dict]:
     return out
 
 
+def keep_warm(warm: Path, cache: Path) -> None:
+    """Give a fresh cache folder what the warm-up run kept in `warm` (no spectra): XLA's
+    compiled programs and fmapjax's traced ones (none under FMAPJAX_KEEP_PROGRAMS=0)."""
+    for kept in ("xla", "programs"):
+        if (warm / kept).exists():
+            shutil.copytree(warm / kept, cache / kept)
+
+
 print(f"benchmarks/match_speed.py {' '.join(sys.argv[1:])}; {common.machine()}")
 with tempfile.TemporaryDirectory() as tmp:
     tmp = Path(tmp)
@@ -76,9 +84,7 @@ with tempfile.TemporaryDirectory() as tmp:
     for n, pair in enumerate(args.pairs):
         i, j = map(int, pair.split(":"))
         cache = tmp / f"cache{n}"
-        for kept in ("xla", "programs"):  # what the warm-up kept; no spectra
-            if (warm / kept).exists():  # FMAPJAX_KEEP_PROGRAMS=0 keeps no programs
-                shutil.copytree(warm / kept, cache / kept)
+        keep_warm(warm, cache)
         fj_wall, fj_out = run([fmapjax_exe, "--cache-dir", str(cache), "match", off(i), off(j),
                                "--out", str(tmp / f"fj{n}")])
         py_wall, _ = run([args.pyfm_python, str(here / "pyfm_runner.py"), str(root),
@@ -106,9 +112,7 @@ with tempfile.TemporaryDirectory() as tmp:
         listing = tmp / "pairs.txt"
         listing.write_text("".join(f"{off(a)} {off(b)}\n" for a, b in pairs))
         cache = tmp / "cache_many"
-        for kept in ("xla", "programs"):  # what the warm-up kept; no spectra
-            if (warm / kept).exists():  # FMAPJAX_KEEP_PROGRAMS=0 keeps no programs
-                shutil.copytree(warm / kept, cache / kept)
+        keep_warm(warm, cache)
         fj_wall, fj_out = run([fmapjax_exe, "--cache-dir", str(cache), "match", "--pairs",
                                str(listing), "--out", str(tmp / "many")])
         py_wall, _ = run([args.pyfm_python, str(here / "pyfm_runner.py"), str(root),

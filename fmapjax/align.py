@@ -190,7 +190,8 @@ def reference_rotation(mesh: Mesh, reference: Mesh, reference_alignment: Alignme
     humans; turn off for other classes): the half turn about up where `toe_offset` says the
     fitted shape faces backwards *and* the map reverses orientation
     (`quality.orientation_share` < 0.5). Confidence: the share of matched points within 10%
-    of the shape's size after the fit. `config`: the `AxiomaticConfig` of the map (default settings).
+    of the shape's size after the fit. `config`: the `AxiomaticConfig` of the map (default
+    settings).
     intrinsic: that map, (n,) vertex of `reference` for each vertex of `mesh`, if already
     computed (`match_axiomatic(reference, mesh).best`: it does not depend on the frames)."""
     ref = apply(reference, reference_alignment)

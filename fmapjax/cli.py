@@ -614,9 +614,8 @@ def _keep_compiled_programs(cache_dir) -> None:
 
     import jax
 
-    from fmapjax.spectral import default_cache_dir
-
     from fmapjax import programs
+    from fmapjax.spectral import default_cache_dir
 
     root = Path(cache_dir or default_cache_dir())
     if os.environ.get("FMAPJAX_KEEP_PROGRAMS", "1") != "0":

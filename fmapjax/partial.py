@@ -19,7 +19,6 @@ full shape's factor to unit area), or the rank would be meaningless.
 
 from __future__ import annotations
 
-
 import jax
 import jax.numpy as jnp
 import numpy as np

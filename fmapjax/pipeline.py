@@ -91,7 +91,7 @@ def fit_axiomatic(mesh1: Mesh, s1: Spectrum, mesh2: Mesh, s2: Spectrum,
 def _shape_terms(evals, evecs, mass, evecs_trans, grad, normals, face_area, faces, *, k: int,
                  n_descr: int, step: int):
     """(coefs (k, t), multiplication operators (t, k, k), orientation operators (t, k, k)) of
-    one shape's normalised WKS: evals (kd,), evecs (n, ≥ k, kd), mass (n,), evecs_trans
+    one shape's normalised WKS: evals (kd,), evecs (n, ≥ max(k, kd)), mass (n,), evecs_trans
     (k, n), the faces' gradient basis (`descriptors.face_gradient_basis`), faces (m, 3)."""
     d = descriptors.wks(evals, evecs[:, :len(evals)], n_descr)[:, ::step]
     d = descriptors.normalise(d, mass)

@@ -3,19 +3,18 @@
 A new process traces and lowers every jitted function again, even where XLA's persistent
 cache (set up by the CLI) then skips the compile: for the feature network that is about
 2 s per input size on the 2-core CPU, against 0.4 s to read the exported program back and
-run it (docs/LAB_NOTES.md, "Traced programs kept between processes"). `kept(fun, static_argnums)` is
-`jax.jit(fun, static_argnums)` that, once `keep_in(folder)` has been called (the CLI calls
-it with CACHE/programs), writes each new input signature's exported program into the
-folder and reads it back in later processes. Without a folder (library use, tests) it is
+run it (docs/LAB_NOTES.md, "Traced programs kept between processes"). `kept(fun, ...)` is
+`jax.jit(fun, ...)` that, once `keep_in(folder)` has been called (the CLI calls it with
+CACHE/programs), writes each new input signature's exported program into the folder and
+reads it back in later processes. Without a folder (library use, tests) it is
 the plain jit.
 
 A program's key: the function's module and name, the static arguments' repr, the dynamic
 arguments' tree structure, shapes and dtypes, the backend and the float64 setting, jax's
 version and a hash of fmapjax's own source files, so that no edit to the package ever runs
 an old program. Inside a trace (jit, grad, vmap) the plain jit runs: exported programs
-carry no derivative here.
-A function jax cannot export (a custom call without a stability guarantee) runs as the
-plain jit too.
+carry no derivative here. A function jax cannot export (a custom call without a stability
+guarantee, a host callback) runs as the plain jit too.
 """
 
 from __future__ import annotations
