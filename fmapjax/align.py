@@ -426,19 +426,20 @@ def consensus_rotation(mesh: Mesh, references: list[tuple[str, Mesh, Alignment]]
 
 def align_to(mesh: Mesh, reference: Mesh, reference_alignment: Alignment = IDENTITY,
              model: Model | None = None, name: str = "reference", flip_check: bool = False,
-             cache_dir=None, intrinsic: np.ndarray | None = None) -> Alignment:
+             cache_dir=None, intrinsic: np.ndarray | None = None,
+             resolve_facing: bool = True) -> Alignment:
     """The rotation putting `mesh` in the frame of `reference` (itself turned into the
     common frame by `reference_alignment`): `reference_rotation` (axiomatic map, robust
-    fit), then, given a model, `learned_rotation` (whole-body fit on the learned map,
-    `flip_check` as there) and `agreement_rotation` against the reference. What
-    `fmapjax match` runs for TGT (against SRC) and `fmapjax align` for each mesh.
-    intrinsic: the axiomatic map from `mesh` to `reference`, if already computed (both
-    steps that need it take it from here)."""
+    fit; `resolve_facing` as there: for humans), then, given a model, `learned_rotation`
+    (whole-body fit on the learned map, `flip_check` as there) and `agreement_rotation`
+    against the reference. What `fmapjax match` runs for TGT (against SRC) and `fmapjax
+    align` for each mesh. intrinsic: the axiomatic map from `mesh` to `reference`, if
+    already computed (both steps that need it take it from here)."""
     if intrinsic is None:
         intrinsic = match_axiomatic(apply(reference, reference_alignment), mesh,
                                     cache_dir=cache_dir).best
     a = reference_rotation(mesh, reference, reference_alignment, name, cache_dir,
-                           intrinsic=intrinsic)
+                           resolve_facing, intrinsic=intrinsic)
     if model is None:
         return a
     a = learned_rotation(mesh, a, reference, reference_alignment, model, name,

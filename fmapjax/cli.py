@@ -292,6 +292,10 @@ def _train(args) -> int:
         import shutil
 
         shutil.copyfile(prepare.alignment_file(cfg.data.dataset), run_dir / "alignments.json")
+    if cfg.data.frame_reference:  # the frame `fmapjax match` puts SRC in for this model
+        from fmapjax.model import save_frame_reference
+
+        save_frame_reference(run_dir, prepare.frame_reference(cfg.data, args.data_root))
     where = (f" ({jax.process_count()} processes, {jax.device_count()} devices)"
              if jax.process_count() > 1 else "")
     print(f"training {cfg.name} on {len(shapes)} {cfg.data.dataset} shapes "

@@ -68,7 +68,10 @@ class DataConfig:
     network sees in training, 'vertices' (random vertices, the paper) or 'surface' (random
     points by area, `prepare.draw`: blind to the triangulation); stream: read the training
     shapes from the cache as batches need them (`prepare.ShapeStore`), for a training set
-    larger than memory (false: all held in memory)."""
+    larger than memory (false: all held in memory); frame_reference: a training shape saved
+    with the run in its training frame (`model.FRAME_REFERENCE`), which `fmapjax match`
+    aligns SRC to: for classes the human rules do not fit ('', the default: SRC by
+    `align.geometric_rotation`, up the longest axis, and the toe vote)."""
 
     dataset: str = "FAUST_r"
     split: str = "train"
@@ -80,6 +83,7 @@ class DataConfig:
     yaw_jitter: float = 0.0
     points: str = "vertices"
     stream: bool = False
+    frame_reference: str = ""
 
 
 @dataclasses.dataclass(frozen=True)

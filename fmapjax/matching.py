@@ -173,6 +173,17 @@ def _half_turn_check(model: Model, tgt: Mesh, learned: _Learned, feats1, zoomout
     return _Learned(learned.a_src, turned, s1, s2_turned, C12, fitted, refined, half)
 
 
+def src_rotation(src: Mesh, model: Model, cache_dir=None) -> Alignment:
+    """SRC's frame for `model`: aligned to the model's frame reference (`align.align_to`,
+    no toe vote) where it has one, else the human rule (`align.geometric_rotation`: up the
+    longest axis)."""
+    if model.frame_reference is None:
+        return align.geometric_rotation(src)
+    a = align.align_to(src, model.frame_reference, IDENTITY, model, "the model's frame "
+                       "reference", cache_dir=cache_dir, resolve_facing=False)
+    return Alignment(a.rotation, a.confidence, "frame reference: " + a.method)
+
+
 def _match_learned(src: Mesh, tgt: Mesh, model: Model, align_inputs: bool, rotation_src,
                    rotation_tgt, zoomout: bool, cache_dir, intrinsic, seconds: dict,
                    say, adapt: int = 0) -> _Learned:
@@ -184,9 +195,10 @@ def _match_learned(src: Mesh, tgt: Mesh, model: Model, align_inputs: bool, rotat
         f"for the spectrum, area {cfg.data.net_area} for the network, as in training)")
     t1 = time.perf_counter()
     if align_inputs:
-        a_src = rotation_src or align.geometric_rotation(src)
+        a_src = rotation_src or src_rotation(src, model, cache_dir)
         a_tgt = rotation_tgt or align.align_to(tgt, src, a_src, model, "SRC",
-                                               cache_dir=cache_dir, intrinsic=intrinsic)
+                                               cache_dir=cache_dir, intrinsic=intrinsic,
+                                               resolve_facing=model.frame_reference is None)
     else:
         a_src, a_tgt = rotation_src or IDENTITY, rotation_tgt or IDENTITY
     for role, a in (("SRC", a_src), ("TGT", a_tgt)):
@@ -305,7 +317,8 @@ def align_meshes(meshes, reference, model=None, learned: bool = False,
         mesh, note = in_one_piece(item, "mesh", fitted)
         if note:
             say(note)
-        a = align.align_to(mesh, reference, IDENTITY, model, ref_name, flip_check, cache_dir)
+        a = align.align_to(mesh, reference, IDENTITY, model, ref_name, flip_check, cache_dir,
+                           resolve_facing=model is None or model.frame_reference is None)
         out[Path(mesh.name).stem] = a
         say(f"{mesh.name}: {a.method}, confidence {a.confidence:.2f}, "
             f"rotation {a.rotation.round(3).tolist()}")

@@ -3,8 +3,10 @@ and the inference it implies (shape preparation, features, the learned match).
 
 `load(path)` reads the shipped model (path None), a saved model folder (params.msgpack as
 float16 + config.json, as `save` writes and `fmapjax/pretrained/` ships) or a training run
-folder (its latest orbax checkpoint). Everything downstream (`align`, `matching`, the CLI)
-takes a `Model`.
+folder (its latest orbax checkpoint). Either folder may hold `frame_reference.off`: a
+training shape in the frame the model was trained in (`data.frame_reference`), which
+`fmapjax match` aligns SRC to. Everything downstream (`align`, `matching`, the CLI) takes
+a `Model`.
 """
 
 from __future__ import annotations
@@ -19,23 +21,28 @@ import numpy as np
 from fmapjax.config import ExperimentConfig, to_dict
 from fmapjax.data.prepare import Shape, prepare_shape
 from fmapjax.errors import InputError
-from fmapjax.files import atomic_write, atomic_write_text
+from fmapjax.files import atomic_path, atomic_write, atomic_write_text
 from fmapjax.frames import Alignment
 from fmapjax.mesh import Mesh
 
 SHIPPED = Path(__file__).resolve().parent / "pretrained" / "faust_cpu"
 SHIPPED_PARTIAL = SHIPPED.parent / "shrec16_partial"  # `fmapjax match --partial`
+FRAME_REFERENCE = "frame_reference.off"
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class Model:
     """params: the network's pytree (float32); config: the `ExperimentConfig` it was
     trained with (network, data frame and scale, k, inference settings in `config.eval`);
-    label: where it came from, for messages."""
+    label: where it came from, for messages; frame_reference: a training shape as the
+    model saw it (turned into the training frame, centred, unit area), or None: the frame
+    a new shape is aligned to (`matching.match`; None: the human rule,
+    `align.geometric_rotation`, with the toe vote)."""
 
     params: Any
     config: ExperimentConfig
     label: str = ""
+    frame_reference: Mesh | None = None
 
     def prepare(self, name: str, mesh: Mesh, alignment: Alignment, cache_dir=None,
                 k: int = 0) -> Shape:
@@ -137,8 +144,8 @@ def is_saved(folder) -> bool:
 
 
 def save(model: Model, folder, meta: dict) -> None:
-    """Write params.msgpack (float16), config.json and meta.json (command, figures), each
-    atomically."""
+    """Write params.msgpack (float16), config.json, meta.json (command, figures) and the
+    frame reference if the model has one, each atomically."""
     import jax
     from flax import serialization
 
@@ -148,6 +155,28 @@ def save(model: Model, folder, meta: dict) -> None:
                  lambda f: f.write(serialization.msgpack_serialize(half)))
     atomic_write_text(folder / "config.json", json.dumps(to_dict(model.config), indent=1))
     atomic_write_text(folder / "meta.json", json.dumps(meta, indent=1))
+    if model.frame_reference is not None:
+        save_frame_reference(folder, model.frame_reference)
+    else:  # a frame left by a model saved here before is not this model's
+        (folder / FRAME_REFERENCE).unlink(missing_ok=True)
+
+
+def save_frame_reference(folder, mesh: Mesh) -> None:
+    """Write `mesh` (a training shape in the training frame) as the frame reference of the
+    model or run in `folder`."""
+    from fmapjax.mesh import write_mesh
+
+    with atomic_path(Path(folder) / FRAME_REFERENCE) as tmp:
+        write_mesh(tmp, mesh)
+
+
+def _frame_reference(folder: Path) -> Mesh | None:
+    path = folder / FRAME_REFERENCE
+    if not path.exists():
+        return None
+    from fmapjax.mesh import read_mesh
+
+    return read_mesh(path)
 
 
 def load(path=None, step: int | None = None) -> Model:
@@ -160,9 +189,9 @@ def load(path=None, step: int | None = None) -> Model:
             raise InputError(f"{folder}: a saved model holds one step; a step does not apply")
         from fmapjax.train import load_saved
 
-        return Model(*load_saved(folder), label)
+        return Model(*load_saved(folder), label, _frame_reference(folder))
     if path is None:
         raise InputError(f"{folder}: the shipped model is missing (params.msgpack, config.json)")
     from fmapjax.train import load_params
 
-    return Model(*load_params(folder, step), label)
+    return Model(*load_params(folder, step), label, _frame_reference(folder))

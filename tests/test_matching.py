@@ -1,10 +1,12 @@
 """The library matcher (`fmapjax.match`) is what `fmapjax match` runs: same maps, file rows."""
+import dataclasses
+
 import jax
 import numpy as np
 import pytest
 
 import fmapjax
-from fmapjax import cli, config as C, frames, model as Mdl
+from fmapjax import align, cli, config as C, frames, matching, mesh as M, model as Mdl
 from fmapjax.data import synthetic
 from fmapjax.errors import InputError
 from fmapjax.mesh import read_mesh, write_mesh
@@ -203,3 +205,23 @@ def test_the_half_turn_check_is_refereed_by_the_axiomatic_map(data_root, shared_
     dist = geodesics.source_rows(M.normalise(src), vts1)
     learned = evaluate.geodesic_errors(result.candidates["learned"], vts1, vts2, dist, 1.0)
     assert learned.mean() < 12.0  # 8.3 measured; the half-turned map scores > 50
+
+
+def test_src_goes_into_the_frame_of_the_models_frame_reference(tiny_model):
+    # a model trained on a class the human rule does not fit keeps one training shape in its
+    # training frame (here a limb turned 70° about up); SRC, in any frame, is aligned to it
+    model = Mdl.load(tiny_model)
+    ref = M.normalise(M.rotate(synthetic.limb(900, angle=0.0, seed=30).mesh,
+                               M.rotation_matrix("y", 70)))
+    model = dataclasses.replace(model, frame_reference=ref)
+    src = synthetic.limb(950, angle=35.0, seed=31).mesh  # another pose, another mesh
+    axiomatic = align.reference_rotation(src, ref, resolve_facing=False).rotation
+    aligned = []
+    for seed in range(2):
+        Q = M.random_rotation(np.random.default_rng(seed))
+        a = matching.src_rotation(M.rotate(src, Q), model)
+        assert a.method.startswith("frame reference: ")
+        aligned.append(a.rotation @ Q)  # the frame it gives the unturned SRC
+    assert frames.rotation_angle(aligned[0] @ aligned[1].T) < 1.0  # the same frame whatever SRC's input frame
+    # the untrained network's refit moves the axiomatic fit by ~11° on these limbs, no more
+    assert frames.rotation_angle(aligned[0] @ axiomatic.T) < 15.0

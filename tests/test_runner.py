@@ -13,7 +13,7 @@ import pytest
 from fmapjax import align, cli, config as C, frames, model as Mdl, train
 from fmapjax.data import datasets, prepare, synthetic
 from fmapjax.errors import DataError, InputError
-from fmapjax.mesh import rotation_matrix
+from fmapjax.mesh import normalise, rotation_matrix
 
 TINY = ['data.dataset="GEN"', 'data.alignment="none"', "data.n_points=300", "data.k=10",
         "train.batch=2", "train.log_every=1", "eval.zoomout_k=20", "eval.zoomout_step=5",
@@ -188,11 +188,17 @@ def test_train_and_eval_end_to_end(gen_root, tmp_path, capsys):
     cfg_file.write_text('name = "tiny"\n')
     run = tmp_path / "run"
     common = ["--cache-dir", str(tmp_path / "cache")]
-    sets = [a for o in TINY + ["train.steps=4", "train.checkpoint_every=2"] for a in ("--set", o)]
+    sets = [a for o in TINY + ["train.steps=4", "train.checkpoint_every=2",
+                               'data.frame_reference="limb_001"'] for a in ("--set", o)]
     assert cli.main(common + ["train", str(cfg_file), "--run-dir", str(run),
                               "--data-root", str(gen_root)] + sets) == 0
     params, cfg = train.load_params(run)
     assert cfg.train.steps == 4 and cfg.data.dataset == "GEN"
+    # the run keeps its frame: the training shape as the network saw it (here unturned)
+    kept = Mdl.load(run).frame_reference
+    expect = normalise(datasets.load_shape("GEN", "limb_001", gen_root))
+    np.testing.assert_allclose(kept.vertices, expect.vertices, atol=1e-5)
+    np.testing.assert_array_equal(kept.faces, expect.faces)
     assert cli.main(common + ["eval", str(run), "--data-root", str(gen_root)]) == 0
     out = json.loads((run / "eval_GEN" / "errors.json").read_text())
     assert len(out["pairs"]) == 1  # two test shapes: one pair i<j
@@ -205,12 +211,19 @@ def test_train_and_eval_end_to_end(gen_root, tmp_path, capsys):
     saved = tmp_path / "saved"
     Mdl.save(Mdl.Model(params, cfg), saved, {})
     loaded = Mdl.load(saved)
-    assert loaded.config == cfg and loaded.label == str(saved)
+    assert loaded.config == cfg and loaded.label == str(saved) and loaded.frame_reference is None
+    Mdl.save(Mdl.load(run), saved, {})
+    np.testing.assert_allclose(Mdl.load(saved).frame_reference.vertices, kept.vertices, atol=1e-6)
     assert np.allclose(jax.tree_util.tree_leaves(loaded.params)[0],
                        jax.tree_util.tree_leaves(params)[0], atol=1e-2)
     assert not list(saved.glob("*.tmp*"))  # written atomically: no temporary left
     assert cli.main(common + ["eval", str(saved)]) == 2
     assert "give --out" in capsys.readouterr().err
+    bad = [a for o in TINY + ['data.frame_reference="limb_004"'] for a in ("--set", o)]
+    assert cli.main(common + ["train", str(cfg_file), "--run-dir", str(tmp_path / "bad"),
+                              "--data-root", str(gen_root)] + bad) == 2
+    assert "data.frame_reference='limb_004': not a shape of GEN's train split" in \
+        capsys.readouterr().err
 
 
 def test_match_cli_contract_and_errors(gen_root, tmp_path, capsys):

@@ -86,6 +86,18 @@ def prepare_shape(name: str, mesh: Mesh, alignment: frames.Alignment, config: Da
     return Shape(name, unit, xyz, spec.evecs, spec.evecs_trans, evals.astype(np.float32))
 
 
+def frame_reference(config: DataConfig, root=None) -> Mesh:
+    """The training shape `config.frame_reference` turned into the training frame,
+    centred, at unit area: what a model trained under `config` keeps as its frame."""
+    name = config.frame_reference
+    names = datasets.shape_names(config.dataset, config.split, root)
+    if name not in names:
+        raise DataError(f"data.frame_reference={name!r}: not a shape of {config.dataset}'s "
+                        f"{config.split} split")
+    mesh = datasets.load_shape(config.dataset, name, root)
+    return normalise(frames.apply(mesh, alignments_for(config, [name])[name]))
+
+
 def turned(shape: Shape, rotation: np.ndarray) -> Shape:
     """`shape` rotated by `rotation` (3, 3) about its centroid (the origin), as
     `prepare_shape` with the rotation composed onto the alignment would give, without
