@@ -32,7 +32,7 @@ ap.add_argument("--consensus", type=int, default=0, metavar="K",
 ap.add_argument("--from-file", action="store_true",
                 help="take the first pass from fmapjax/data/alignments/NAME.json")
 ap.add_argument("--learned", action="store_true",
-                help="last pass: refine each shape with the shipped model (align.learned_rotation) "
+                help="last pass: refine each shape with the model (--model; align.learned_rotation) "
                      "against the dataset's reference")
 ap.add_argument("--learned-consensus", type=int, default=0, metavar="K",
                 help="last pass: each shape against the K other shapes aligned most confidently "
@@ -42,6 +42,9 @@ ap.add_argument("--agreement", type=int, default=0, metavar="K",
                 help="after the rest: check each shape against the K other shapes aligned most "
                      "confidently so far, turning it about up where its learned maps disagree "
                      "with the axiomatic ones (align.agreement_rotation)")
+ap.add_argument("--model", metavar="PATH",
+                help="the model of the learned passes: a run or saved-model folder (default: the "
+                     "shipped one)")
 ap.add_argument("--only", nargs="+", metavar="SHAPE",
                 help="with --agreement: check only these shapes, the rest keep their entries "
                      "(a measurement: not with --write)")
@@ -63,6 +66,7 @@ import numpy as np  # noqa: E402
 from fmapjax import align, frames, mesh as M  # noqa: E402
 from fmapjax.data import datasets as D  # noqa: E402
 from fmapjax.data.prepare import alignment_file  # noqa: E402
+from fmapjax.model import load as load_model  # noqa: E402
 
 root = common.data_root()
 CACHE = common.cache_dir()
@@ -107,9 +111,7 @@ for name in args.datasets:
             refs += [(p, meshes[p], first[p]) for p in picks if p != s][: args.consensus]
             auto[s] = align.consensus_rotation(m, refs, CACHE, resolve_facing=humans)
     if args.learned:
-        from fmapjax import pretrained
-
-        model = pretrained.load()
+        model = load_model(args.model)
         ref_key = ref_shape
         if chain:  # the chain's reference itself, refined against the chain's shape
             auto[ref_key] = align.learned_rotation(ref_mesh, auto[ref_key],
@@ -123,9 +125,7 @@ for name in args.datasets:
     if args.learned_consensus:
         import jax
 
-        from fmapjax import pretrained
-
-        model = pretrained.load()
+        model = load_model(args.model)
         so_far = dict(auto)
         for s in shapes:
             refs = partners(meshes, so_far, s, args.learned_consensus)
@@ -135,9 +135,7 @@ for name in args.datasets:
     if args.agreement:
         import jax
 
-        from fmapjax import pretrained
-
-        model = pretrained.load()
+        model = load_model(args.model)
         so_far = dict(auto)
         for s in args.only or shapes:
             refs = partners(meshes, so_far, s, args.agreement)
@@ -168,7 +166,7 @@ for name in args.datasets:
             "method": first
                       + (f"; second pass: consensus over {args.consensus} other shapes aligned "
                          "by the first pass and the reference" if args.consensus else "")
-                      + ("; then refined by Kabsch on the shipped model's learned map to the "
+                      + (f"; then refined by Kabsch on the learned map of {args.model or 'the shipped model'} to the "
                          "reference (align.learned_rotation"
                          + (", half-turn checked by the learned energy)" if args.flip_check else ")")
                          if args.learned else "")
@@ -202,6 +200,9 @@ for name in args.datasets:
               f"{errs.max():.1f}); up axis vs stored: median {np.median(up_err):.1f}, "
               f"max {max(up_err):.1f}" + (f"; {secs:.1f} s/shape" if label == "reference" else ""),
               flush=True)
+        if label == "reference":
+            print("  over 30 deg: " + (", ".join(f"{s} {e:.0f}" for s, e in zip(shapes, errs)
+                                                  if e > 30) or "none"), flush=True)
     if args.rotated:
         rng = np.random.default_rng(0)
         errs = []
@@ -216,9 +217,7 @@ for name in args.datasets:
 if args.cross_check:
     import jax
 
-    from fmapjax import pretrained
-
-    model = pretrained.load()
+    model = load_model(args.model)
     faust_ref = D.load_shape("FAUST_r", "tr_reg_000", root)
     faust_al = frames.load_alignments(alignment_file("FAUST_r"))["tr_reg_000"]
     for name in args.datasets:
