@@ -156,8 +156,8 @@ for name in args.datasets:
     if args.write:
         first = (f"axiomatic map to {ref_ds}/{ref_shape}"
                  + (f" (itself aligned the same way to {'/'.join(chain)})" if chain else "")
-                 + "; FAUST_r/tr_reg_000 as stored is the common frame (up +y, facing +z);"
-                 " robust Kabsch on the matched points"
+                 + f"; {'FAUST_r/tr_reg_000' if humans else f'{ref_ds}/{ref_shape}'} as stored is "
+                 "the common frame (up +y, facing +z); robust Kabsch on the matched points"
                  + ("; facing sign by the toe vote" if humans else ""))
         command = " ".join(["python benchmarks/alignment.py"] + sys.argv[1:])
         if args.from_file:  # this run's passes continue the file's own
