@@ -50,14 +50,14 @@ def test_shipped_model_matches_two_faust_test_shapes(data_root, shared_cache):
     assert error < 4.0, error
 
 
-def _facing_error(data_root, name, alignment, ref_mesh, ref_vts):
-    """Angle (degrees) between an aligned FAUST_r shape and the aligned reference, by Kabsch
-    on ground-truth correspondences (the test's measurement; alignment never sees them)."""
+def _facing_error(data_root, name, alignment, ref_mesh, ref_vts, dataset="FAUST_r"):
+    """Angle (degrees) between an aligned shape and the aligned reference, by Kabsch on
+    ground-truth correspondences (the test's measurement; alignment never sees them)."""
     from fmapjax import align
     from fmapjax.data import datasets
 
-    mesh = align.apply(datasets.load_shape("FAUST_r", name, data_root), alignment)
-    vts = datasets.load_vts("FAUST_r", name, mesh.n_vertices, data_root)
+    mesh = align.apply(datasets.load_shape(dataset, name, data_root), alignment)
+    vts = datasets.load_vts(dataset, name, mesh.n_vertices, data_root)
     return align.rotation_angle(align.kabsch(mesh.vertices[vts], ref_mesh.vertices[ref_vts]))
 
 
@@ -70,6 +70,26 @@ def test_shipped_faust_alignments_face_like_tr_reg_000(data_root):
     ref_vts = datasets.load_vts("FAUST_r", "tr_reg_000", ref.n_vertices, data_root)
     errors = {n: _facing_error(data_root, n, a, ref, ref_vts) for n, a in table.items()}
     assert len(errors) == 100
+    worst = max(errors, key=errors.get)
+    assert errors[worst] < 30.0, (worst, errors[worst])
+
+
+def test_shipped_smal_alignments_frame_every_test_animal(data_root):
+    # SMAL_r's file (axiomatic maps to 00028740_ferrari and 4 other animals, their
+    # consensus): an entry for every shape; measured 2026-12-18 with the ground truth, no
+    # test shape over 30° from the reference frame (the first-pass file left fox_alph at 37°
+    # and hippos at 52°); 5 training shapes are (hippo_walking half-turned)
+    from fmapjax import align, frames
+    from fmapjax.data import datasets, prepare
+
+    table = frames.load_alignments(prepare.alignment_file("SMAL_r"))
+    assert sorted(table) == datasets.shape_names("SMAL_r", root=data_root)
+    ref_name = "00028740_ferrari"
+    ref = align.apply(datasets.load_shape("SMAL_r", ref_name, data_root), table[ref_name])
+    ref_vts = datasets.load_vts("SMAL_r", ref_name, ref.n_vertices, data_root)
+    errors = {n: _facing_error(data_root, n, table[n], ref, ref_vts, "SMAL_r")
+              for n in datasets.shape_names("SMAL_r", "test", data_root)}
+    assert len(errors) == 17
     worst = max(errors, key=errors.get)
     assert errors[worst] < 30.0, (worst, errors[worst])
 
