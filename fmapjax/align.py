@@ -427,14 +427,16 @@ def consensus_rotation(mesh: Mesh, references: list[tuple[str, Mesh, Alignment]]
 def align_to(mesh: Mesh, reference: Mesh, reference_alignment: Alignment = IDENTITY,
              model: Model | None = None, name: str = "reference", flip_check: bool = False,
              cache_dir=None, intrinsic: np.ndarray | None = None,
-             resolve_facing: bool = True) -> Alignment:
+             resolve_facing: bool = True, agreement: bool = True) -> Alignment:
     """The rotation putting `mesh` in the frame of `reference` (itself turned into the
     common frame by `reference_alignment`): `reference_rotation` (axiomatic map, robust
     fit; `resolve_facing` as there: for humans), then, given a model, `learned_rotation`
-    (whole-body fit on the learned map, `flip_check` as there) and `agreement_rotation`
-    against the reference. What `fmapjax match` runs for TGT (against SRC) and `fmapjax
-    align` for each mesh. intrinsic: the axiomatic map from `mesh` to `reference`, if
-    already computed (both steps that need it take it from here)."""
+    (whole-body fit on the learned map, `flip_check` as there) and, with `agreement`,
+    `agreement_rotation` against the reference (it trusts the axiomatic map: right for
+    humans, not for animals, whose axiomatic maps score 15–40). What `fmapjax match` runs
+    for TGT (against SRC) and `fmapjax align` for each mesh. intrinsic: the axiomatic map
+    from `mesh` to `reference`, if already computed (both steps that need it take it from
+    here)."""
     if intrinsic is None:
         intrinsic = match_axiomatic(apply(reference, reference_alignment), mesh,
                                     cache_dir=cache_dir).best
@@ -444,5 +446,7 @@ def align_to(mesh: Mesh, reference: Mesh, reference_alignment: Alignment = IDENT
         return a
     a = learned_rotation(mesh, a, reference, reference_alignment, model, name,
                          flip_check=flip_check, cache_dir=cache_dir)
+    if not agreement:
+        return a
     return agreement_rotation(mesh, a, [(name, reference, reference_alignment)], model,
                               cache_dir=cache_dir, intrinsic=[intrinsic])[0]

@@ -174,13 +174,14 @@ def _half_turn_check(model: Model, tgt: Mesh, learned: _Learned, feats1, zoomout
 
 
 def src_rotation(src: Mesh, model: Model, cache_dir=None) -> Alignment:
-    """SRC's frame for `model`: aligned to the model's frame reference (`align.align_to`,
-    no toe vote) where it has one, else the human rule (`align.geometric_rotation`: up the
-    longest axis)."""
+    """SRC's frame for `model`: aligned to the model's frame reference where it has one
+    (`align.align_to` without the checks that assume a human: the toe vote, and the
+    agreement check, which trusts the axiomatic map), else the human rule
+    (`align.geometric_rotation`: up the longest axis)."""
     if model.frame_reference is None:
         return align.geometric_rotation(src)
     a = align.align_to(src, model.frame_reference, IDENTITY, model, "the model's frame "
-                       "reference", cache_dir=cache_dir, resolve_facing=False)
+                       "reference", cache_dir=cache_dir, resolve_facing=False, agreement=False)
     return Alignment(a.rotation, a.confidence, "frame reference: " + a.method)
 
 
@@ -195,10 +196,11 @@ def _match_learned(src: Mesh, tgt: Mesh, model: Model, align_inputs: bool, rotat
         f"for the spectrum, area {cfg.data.net_area} for the network, as in training)")
     t1 = time.perf_counter()
     if align_inputs:
+        human = model.frame_reference is None  # the human rules: see `src_rotation`
         a_src = rotation_src or src_rotation(src, model, cache_dir)
         a_tgt = rotation_tgt or align.align_to(tgt, src, a_src, model, "SRC",
                                                cache_dir=cache_dir, intrinsic=intrinsic,
-                                               resolve_facing=model.frame_reference is None)
+                                               resolve_facing=human, agreement=human)
     else:
         a_src, a_tgt = rotation_src or IDENTITY, rotation_tgt or IDENTITY
     for role, a in (("SRC", a_src), ("TGT", a_tgt)):

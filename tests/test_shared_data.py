@@ -267,3 +267,26 @@ def test_partial_cli_with_the_shipped_model_on_shrec16_test_pairs(data_root, tmp
     errors = evaluate.partial_errors(p2p, *gt, null.faces, geodesics.distance_matrix(null),
                                      np.sqrt(area(null)))
     assert errors.mean() < PARTIAL_BOUNDS[name]
+
+
+def test_shipped_animal_model_matches_turned_smal_animals(data_root, shared_cache):
+    # `fmapjax match --checkpoint fmapjax/pretrained/smal_cpu` on two SMAL_r test animals
+    # (a dog and a fox), each turned at random: SRC goes into the model's frame through its
+    # frame reference, TGT into SRC's. Measured 2026-12-18: 1.86 after ZoomOut on the
+    # files as stored (1.87 in the alignment file's frames), 1.85 turned so; with the
+    # agreement check on, a TGT half-turned in another pair scored 92
+    from pathlib import Path
+
+    from fmapjax import evaluate, geodesics, matching, mesh as M, model as Mdl
+    from fmapjax.data import datasets
+
+    model = Mdl.load(Path(Mdl.SHIPPED).parent / "smal_cpu")
+    names = ("Brown-And-White-Akita-Dog_alph", "fox")
+    meshes = [datasets.load_shape("SMAL_r", n, data_root) for n in names]
+    rng = np.random.default_rng(3)
+    turned = [M.rotate(m, M.random_rotation(rng)) for m in meshes]
+    result = matching.match(turned[0], turned[1], model=model, cache_dir=shared_cache)
+    vts = [datasets.load_vts("SMAL_r", n, m.n_vertices, data_root) for n, m in zip(names, meshes)]
+    dist = geodesics.distance_matrix(M.normalise(meshes[0]), cache_dir=shared_cache)
+    error = evaluate.geodesic_errors(result.p2p_21, vts[0], vts[1], dist, 1.0).mean()
+    assert error < 4.0, (error, result.method, result.alignment_tgt.method)
