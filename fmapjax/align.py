@@ -433,10 +433,10 @@ def align_to(mesh: Mesh, reference: Mesh, reference_alignment: Alignment = IDENT
     fit; `resolve_facing` as there: for humans), then, given a model, `learned_rotation`
     (whole-body fit on the learned map, `flip_check` as there) and, with `agreement`,
     `agreement_rotation` against the reference (it trusts the axiomatic map: right for
-    humans, not for animals, whose axiomatic maps score 15–40). What `fmapjax match` runs
-    for TGT (against SRC) and `fmapjax align` for each mesh. intrinsic: the axiomatic map
-    from `mesh` to `reference`, if already computed (both steps that need it take it from
-    here)."""
+    humans, not for animals, whose axiomatic maps mostly score 15–40 on SMAL_r). What
+    `fmapjax match` runs for TGT (against SRC) and `fmapjax align` for each mesh.
+    intrinsic: the axiomatic map from `mesh` to `reference`, if already computed (both
+    steps that need it take it from here)."""
     if intrinsic is None:
         intrinsic = match_axiomatic(apply(reference, reference_alignment), mesh,
                                     cache_dir=cache_dir).best

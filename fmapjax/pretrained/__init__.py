@@ -3,8 +3,10 @@ with and meta.json with the command and figures: `faust_cpu/`, the full-shape mo
 (`load()` gives it as a `model.Model`; since 2026-12-18 the one below fine-tuned on points
 drawn on the surface), `faust_cpu_vertices/`, the full-shape model shipped before it
 (vertex input; `fmapjax match --checkpoint fmapjax/pretrained/faust_cpu_vertices`, and the
-start of `experiments/faust_surface_ft.toml`), and `shrec16_partial/`, the partial model
-(`model.SHIPPED_PARTIAL`, what `fmapjax match --partial` loads)."""
+start of `experiments/faust_surface_ft.toml`), `shrec16_partial/`, the partial model
+(`model.SHIPPED_PARTIAL`, what `fmapjax match --partial` loads), and `smal_cpu/`, the
+animal model (SMAL_r; `fmapjax match --checkpoint fmapjax/pretrained/smal_cpu`), with its
+frame reference (`frame_reference.off`, which SRC is aligned to)."""
 
 from __future__ import annotations
 
