@@ -494,7 +494,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "matcher when TGT has at least half of SRC's area and keeps the "
                         "better map by the same score; partial, the partial model alone")
     m.add_argument("--checkpoint", default=None,
-                   help="a run folder or pretrained folder (default: the shipped model)")
+                   help="a run folder, a saved model folder or a shipped model's name (default: "
+                        "the shipped human model; animals: smal_cpu)")
     m.add_argument("--zoomout", action=argparse.BooleanOptionalAction, default=True,
                    help="refine with ZoomOut (default on)")
     m.add_argument("--no-align", action="store_true",

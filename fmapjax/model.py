@@ -180,10 +180,13 @@ def _frame_reference(folder: Path) -> Mesh | None:
 
 
 def load(path=None, step: int | None = None) -> Model:
-    """The shipped model (path None), a saved model folder, or a training run's checkpoint
-    (latest unless `step`). Errors name the folder."""
+    """The shipped model (path None), a saved model folder, a shipped one by its name
+    (`smal_cpu`, `faust_cpu_vertices`, ...: a folder of `fmapjax/pretrained/`), or a
+    training run's checkpoint (latest unless `step`). Errors name the folder."""
     folder = SHIPPED if path is None else Path(path)
     label = "the shipped pretrained model" if path is None else str(path)
+    if not folder.exists() and is_saved(SHIPPED.parent / folder):  # a shipped one by name
+        folder = SHIPPED.parent / folder
     if is_saved(folder):
         if step is not None:
             raise InputError(f"{folder}: a saved model holds one step; a step does not apply")

@@ -225,3 +225,16 @@ def test_src_goes_into_the_frame_of_the_models_frame_reference(tiny_model):
     assert frames.rotation_angle(aligned[0] @ aligned[1].T) < 1.0  # the same frame whatever SRC's input frame
     # the untrained network's refit moves the axiomatic fit by ~11° on these limbs, no more
     assert frames.rotation_angle(aligned[0] @ axiomatic.T) < 15.0
+
+
+def test_shipped_models_load_by_name(tmp_path, monkeypatch):
+    # `--checkpoint smal_cpu` wherever the user is: a folder of fmapjax/pretrained/ by name;
+    # the animal model carries its frame reference (a SMAL_r training animal), the human
+    # ones do not; a folder of that name in the working directory comes first
+    monkeypatch.chdir(tmp_path)
+    animals = Mdl.load("smal_cpu")
+    assert animals.config.data.dataset == "SMAL_r" and animals.frame_reference.n_vertices > 5000
+    assert Mdl.load("faust_cpu_vertices").frame_reference is None
+    (tmp_path / "smal_cpu").mkdir()
+    with pytest.raises(InputError, match="smal_cpu: not a training run"):
+        Mdl.load("smal_cpu")

@@ -275,12 +275,10 @@ def test_shipped_animal_model_matches_turned_smal_animals(data_root, shared_cach
     # frame reference, TGT into SRC's. Measured 2026-12-18: 1.86 after ZoomOut on the
     # files as stored (1.87 in the alignment file's frames), 1.85 turned so; with the
     # agreement check on, a TGT half-turned in another pair scored 92
-    from pathlib import Path
-
     from fmapjax import evaluate, geodesics, matching, mesh as M, model as Mdl
     from fmapjax.data import datasets
 
-    model = Mdl.load(Path(Mdl.SHIPPED).parent / "smal_cpu")
+    model = Mdl.load("smal_cpu")
     names = ("Brown-And-White-Akita-Dog_alph", "fox")
     meshes = [datasets.load_shape("SMAL_r", n, data_root) for n in names]
     rng = np.random.default_rng(3)
