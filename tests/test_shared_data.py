@@ -76,9 +76,10 @@ def test_shipped_faust_alignments_face_like_tr_reg_000(data_root):
 
 def test_shipped_smal_alignments_frame_every_test_animal(data_root):
     # SMAL_r's file (axiomatic maps to 00028740_ferrari and 4 other animals, their
-    # consensus): an entry for every shape; measured 2026-12-18 with the ground truth, no
-    # test shape over 30° from the reference frame (the first-pass file left fox_alph at 37°
-    # and hippos at 52°); 5 training shapes are (hippo_walking half-turned)
+    # consensus, a whole-body fit on the first animal model's learned map): an entry for
+    # every shape; measured 2026-12-18 with the ground truth: median 2.8°, one shape over
+    # 30° (hippo_walking, a training shape, half-turned); the first-pass file left two test
+    # shapes over 30° (fox_alph 37°, hippos 52°)
     from fmapjax import align, frames
     from fmapjax.data import datasets, prepare
 
@@ -272,8 +273,8 @@ def test_partial_cli_with_the_shipped_model_on_shrec16_test_pairs(data_root, tmp
 def test_shipped_animal_model_matches_turned_smal_animals(data_root, shared_cache):
     # `fmapjax match --checkpoint fmapjax/pretrained/smal_cpu` on two SMAL_r test animals
     # (a dog and a fox), each turned at random: SRC goes into the model's frame through its
-    # frame reference, TGT into SRC's. Measured 2026-12-18: 1.86 after ZoomOut on the
-    # files as stored (1.87 in the alignment file's frames), 1.85 turned so; with the
+    # frame reference, TGT into SRC's. Measured 2026-12-18 (the model before its
+    # fine-tune): 1.86 after ZoomOut on the files as stored, 1.85 turned so; with the
     # agreement check on, a TGT half-turned in another pair scored 92
     from fmapjax import evaluate, geodesics, matching, mesh as M, model as Mdl
     from fmapjax.data import datasets
