@@ -178,7 +178,7 @@ def src_rotation(src: Mesh, model: Model, cache_dir=None) -> Alignment:
     (`align.align_to` without the checks that assume a human: the toe vote, and the
     agreement check, which trusts the axiomatic map), else the human rule
     (`align.geometric_rotation`: up the longest axis)."""
-    if model.frame_reference is None:
+    if model.human_rules:
         return align.geometric_rotation(src)
     a = align.align_to(src, model.frame_reference, IDENTITY, model, "the model's frame "
                        "reference", cache_dir=cache_dir, resolve_facing=False, agreement=False)
@@ -196,7 +196,7 @@ def _match_learned(src: Mesh, tgt: Mesh, model: Model, align_inputs: bool, rotat
         f"for the spectrum, area {cfg.data.net_area} for the network, as in training)")
     t1 = time.perf_counter()
     if align_inputs:
-        human = model.frame_reference is None  # the human rules: see `src_rotation`
+        human = model.human_rules
         a_src = rotation_src or src_rotation(src, model, cache_dir)
         a_tgt = rotation_tgt or align.align_to(tgt, src, a_src, model, "SRC",
                                                cache_dir=cache_dir, intrinsic=intrinsic,
@@ -320,7 +320,7 @@ def align_meshes(meshes, reference, model=None, learned: bool = False,
         if note:
             say(note)
         a = align.align_to(mesh, reference, IDENTITY, model, ref_name, flip_check, cache_dir,
-                           resolve_facing=model is None or model.frame_reference is None)
+                           resolve_facing=model is None or model.human_rules)
         out[Path(mesh.name).stem] = a
         say(f"{mesh.name}: {a.method}, confidence {a.confidence:.2f}, "
             f"rotation {a.rotation.round(3).tolist()}")

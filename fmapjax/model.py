@@ -44,6 +44,12 @@ class Model:
     label: str = ""
     frame_reference: Mesh | None = None
 
+    @property
+    def human_rules(self) -> bool:
+        """True where no frame reference is kept: a new shape's frame then comes from the
+        rules written for humans (up the longest axis, the toe vote, the agreement check)."""
+        return self.frame_reference is None
+
     def prepare(self, name: str, mesh: Mesh, alignment: Alignment, cache_dir=None,
                 k: int = 0) -> Shape:
         """`mesh` turned by `alignment`, at unit area, with the `config.k_spectrum`

@@ -5,7 +5,7 @@ drawn on the surface), `faust_cpu_vertices/`, the full-shape model shipped befor
 (vertex input; `fmapjax match --checkpoint fmapjax/pretrained/faust_cpu_vertices`, and the
 start of `experiments/faust_surface_ft.toml`), `shrec16_partial/`, the partial model
 (`model.SHIPPED_PARTIAL`, what `fmapjax match --partial` loads), and `smal_cpu/`, the
-animal model (SMAL_r; `fmapjax match --checkpoint fmapjax/pretrained/smal_cpu`), with its
+animal model (SMAL_r; `fmapjax match --checkpoint smal_cpu`), with its
 frame reference (`frame_reference.off`, which SRC is aligned to)."""
 
 from __future__ import annotations
