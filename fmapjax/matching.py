@@ -195,12 +195,14 @@ def _match_learned(src: Mesh, tgt: Mesh, model: Model, align_inputs: bool, rotat
     say(f"model: {model.label} (trained on {cfg.data.dataset}; inputs centred, unit area "
         f"for the spectrum, area {cfg.data.net_area} for the network, as in training)")
     t1 = time.perf_counter()
+    human = model.human_rules
     if align_inputs:
-        human = model.human_rules
         a_src = rotation_src or src_rotation(src, model, cache_dir)
+        # the agreement check comes last (below): the half-turn check reads the learned
+        # refit's confidence, which a turn by the agreement check would replace
         a_tgt = rotation_tgt or align.align_to(tgt, src, a_src, model, "SRC",
                                                cache_dir=cache_dir, intrinsic=intrinsic,
-                                               resolve_facing=human, agreement=human)
+                                               resolve_facing=human, agreement=False)
     else:
         a_src, a_tgt = rotation_src or IDENTITY, rotation_tgt or IDENTITY
     for role, a in (("SRC", a_src), ("TGT", a_tgt)):
@@ -224,12 +226,40 @@ def _match_learned(src: Mesh, tgt: Mesh, model: Model, align_inputs: bool, rotat
     C12, fitted, refined = model.match(s1, s2, refine=zoomout, feats=feats)
     seconds["fmap"] = time.perf_counter() - t1
     learned = _Learned(a_src, a_tgt, s1, s2, C12, fitted, refined, None)
-    if align_inputs and rotation_tgt is None and a_tgt.confidence < HALF_TURN_CHECK_BELOW:
+    if not align_inputs or rotation_tgt is not None:
+        return learned
+    if a_tgt.confidence < HALF_TURN_CHECK_BELOW:
         t1 = time.perf_counter()
         learned = _half_turn_check(model, tgt, learned, feats[0], zoomout, cache_dir, say,
                                    intrinsic)
         seconds["half-turn check"] = time.perf_counter() - t1
+    if human:
+        t1 = time.perf_counter()
+        learned = _agreement_check(model, src, tgt, learned, feats[0], zoomout, cache_dir, say,
+                                   intrinsic)
+        seconds["agreement check"] = time.perf_counter() - t1
     return learned
+
+
+def _agreement_check(model: Model, src: Mesh, tgt: Mesh, learned: _Learned, feats1,
+                     zoomout: bool, cache_dir, say, intrinsic: np.ndarray | None) -> _Learned:
+    """`learned`, or the learned map with TGT turned about up where the learned maps
+    clearly disagree with the axiomatic map `intrinsic` in TGT's frame
+    (`align.agreement_rotation`, against SRC). It runs after the half-turn check: on
+    FAUST_r `tr_reg_087 → 095` with 30% of TGT's edges flipped, the refit lands half-turned
+    (confidence 0.00, error 53.2), and the check, run first, turned it +90° (30.7) and hid
+    that confidence; half-turned first, the map scores 4.9 and the check keeps it
+    (docs/RESULTS.md)."""
+    a, _ = align.agreement_rotation(tgt, learned.a_tgt, [("SRC", src, learned.a_src)], model,
+                                    cache_dir=cache_dir,
+                                    intrinsic=None if intrinsic is None else [intrinsic])
+    if a is learned.a_tgt:
+        return learned
+    say(f"  TGT turned about up by the agreement check ({a.method}, confidence "
+        f"{a.confidence:.2f}): {np.round(a.rotation, 3).tolist()}")
+    s2 = model.prepare("TGT", tgt, a, cache_dir)
+    C12, fitted, refined = model.match(learned.s1, s2, refine=zoomout, feats=(feats1, None))
+    return _Learned(learned.a_src, a, learned.s1, s2, C12, fitted, refined, None)
 
 
 def match(src, tgt, method: str = "auto", model=None, align_inputs: bool = True,

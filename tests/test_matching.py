@@ -207,6 +207,29 @@ def test_the_half_turn_check_is_refereed_by_the_axiomatic_map(data_root, shared_
     assert learned.mean() < 12.0  # 8.3 measured; the half-turned map scores > 50
 
 
+def test_the_agreement_check_runs_after_the_half_turn_check(data_root, shared_cache):
+    # FAUST_r tr_reg_087 -> tr_reg_095 with 30% of TGT's edges flipped: the axiomatic map is
+    # wrong (26.95), the first fit lands ~145° off and the learned refit half-turned
+    # (confidence 0.00, learned map 53.2). Run first, the agreement check turned that frame
+    # +90° (learned 30.7, and its confidence hid the 0.00 from the half-turn check, so the
+    # default kept the axiomatic 26.95); after the half-turn check, the map scores 4.88
+    # and the check keeps it (2026-12-18).
+    from fmapjax import evaluate, geodesics, mesh as M, remesh
+    from fmapjax.data import datasets
+
+    src = datasets.load_shape("FAUST_r", "tr_reg_087", data_root)
+    tgt = datasets.load_shape("FAUST_r", "tr_reg_095", data_root)
+    copy = remesh.flip_edges(tgt, 0.3, np.random.default_rng(0))
+    lines = []
+    result = fmapjax.match(src, copy, cache_dir=shared_cache, log=lines.append)
+    assert any("half turned about up" in line and line.endswith("-> turned") for line in lines)
+    vts1 = datasets.load_vts("FAUST_r", "tr_reg_087", src.n_vertices, data_root, src.kept)
+    vts2 = datasets.load_vts("FAUST_r", "tr_reg_095", tgt.n_vertices, data_root, tgt.kept)
+    dist = geodesics.source_rows(M.normalise(src), vts1)
+    error = evaluate.geodesic_errors(result.p2p_21, vts1, vts2, dist, 1.0).mean()
+    assert error < 10.0, (error, result.method)  # 4.88 measured; the old order 26.95
+
+
 def test_src_goes_into_the_frame_of_the_models_frame_reference(tiny_model):
     # a model trained on a class the human rule does not fit keeps one training shape in its
     # training frame (here a limb turned 70° about up); SRC, in any frame, is aligned to it
