@@ -11,8 +11,12 @@ learned-only and axiomatic-only maps (its candidates), so the three are scored f
 
 Scoring (ground truth used only here): each ground-truth point of TGT is read at the
 variant's vertex nearest to it (`remesh.nearest_vertices` of the clean positions); mean
-geodesic error x100 on unit-area SRC. On the 2k variant that reading includes the
-resolution's own error (its nearest vertex may be an edge away).
+geodesic error x100 on unit-area SRC. That reading carries an offset of its own: the
+variant's vertex lies up to half an edge from the point (mean 0.4 on the anisotropic and
+8k copies of FAUST_r, 0 on the flips and noise, whose vertices stay), which a perfect map
+cannot remove. So each variant is also compared with the original's default map read
+through the same offset ("original, read there"): at the original's vertex nearest each
+variant vertex read.
 
 --features: the stability of the network's features under re-triangulation, as the
 model's inference computes them (eval.points) and the other way: the distance of the
@@ -148,6 +152,11 @@ def match_table():
                        for name, p2p in (("default", r.p2p_21_refined), *r.candidates.items())}
                 if v == "original":
                     frame_of_original = r.alignment_tgt.rotation
+                    map_of_original = r.p2p_21_refined
+                if frame_of_original is not None:
+                    at_original = remesh.nearest_vertices(clean[corr2], tgt.vertices)
+                    err["original_read_there"] = float(evaluate.geodesic_errors(
+                        map_of_original, vts1, at_original, dist1, 1.0).mean())
                 # how differently the chain turned this copy from the original (the
                 # rotations act on the same surface, so they compare directly)
                 turn = (rotation_angle(r.alignment_tgt.rotation @ frame_of_original.T)
@@ -163,7 +172,8 @@ def match_table():
                       f"{err['default']:.2f} | {err['learned']:.2f} | {err['axiomatic']:.2f} | "
                       f"{r.method} | {row['tgt_frame']} | {turn:.1f} | {wall:.0f} |", flush=True)
     print("\n| dataset | variant | default mean (worst) | learned | axiomatic | "
-          "default / original | largest frame change, deg |\n|---|---|---|---|---|---|---|")
+          "default / original | original, read there | default / that | "
+          "largest frame change, deg |\n|---|---|---|---|---|---|---|---|---|")
     for dataset in args.datasets:
         base = np.mean([r["default"] for r in rows if r["dataset"] == dataset
                         and r["variant"] == "original"] or [np.nan])
@@ -171,11 +181,13 @@ def match_table():
             sel = [r for r in rows if r["dataset"] == dataset and r["variant"] == v]
             if not sel:
                 continue
-            mean = {k: np.mean([r[k] for r in sel]) for k in ("default", "learned", "axiomatic")}
+            mean = {k: np.mean([r.get(k, np.nan) for r in sel])
+                    for k in ("default", "learned", "axiomatic", "original_read_there")}
             worst = max(r["default"] for r in sel)
             print(f"| {dataset} | {v} | {mean['default']:.2f} ({worst:.2f}) | "
                   f"{mean['learned']:.2f} | {mean['axiomatic']:.2f} | "
-                  f"{mean['default'] / base:.2f} | "
+                  f"{mean['default'] / base:.2f} | {mean['original_read_there']:.2f} | "
+                  f"{mean['default'] / mean['original_read_there']:.2f} | "
                   f"{max(r['frame_vs_original'] for r in sel):.1f} |")
     return rows
 

@@ -117,7 +117,9 @@ class EvalConfig:
     `nets.pointnet2.learned_features`) or 'surface' (`surface_points` points drawn by area,
     `orders` draws, `nets.pointnet2.surface_features`); the fmap solved with penalty `mask`
     ('resolvent', 'laplacian' or 'none' = the training lstsq) of relative weight `alpha`
-    (`pipeline.match_features`); ZoomOut from k to `zoomout_k` in steps of `zoomout_step`."""
+    (`pipeline.match_features`, and for partial models `pipeline.match_partial`, whose
+    best weight is far larger: 1000 for the shipped one); ZoomOut from k to `zoomout_k`
+    in steps of `zoomout_step`."""
 
     points: str = "vertices"
     surface_points: int = 3000

@@ -241,13 +241,22 @@ def match_partial(feats_full, feats_partial, pair: PartialPair, k: int,
     per-vertex features (n1, d) of its full shape (shape 1) and (n2, d) of its partial shape
     (shape 2): p2p_21 maps the partial shape's vertices to the full one's, 0-based.
 
-    C12 by `partial.solve` (with `ridge`) from the full shape's first k eigenfunctions and
-    the partial shape's first r = `pair.rank`; ZoomOut along the rank (`partial.zoomout`)
-    to `options.zoomout_k` full eigenfunctions in steps of `options.zoomout_step`."""
+    C12 from the full shape's first k eigenfunctions and the partial shape's first r =
+    `pair.rank`: by `fmap.solve_penalised` with `options.mask` and `options.alpha` (the
+    resolvent mask on the two spectra's own eigenvalues is slanted, since the partial
+    shape's grow faster: a soft form of Rodolà et al.'s slanted-diagonal prior), or for
+    mask 'none' by the training loss's `partial.solve` (with `ridge`). ZoomOut along the
+    rank (`partial.zoomout`) to `options.zoomout_k` full eigenfunctions in steps of
+    `options.zoomout_step`."""
     full, part = pair.full, pair.partial
     B = fmap.project(jnp.asarray(full.evecs_trans), feats_full, k)
     A = fmap.project(jnp.asarray(part.evecs_trans), feats_partial, pair.rank)
-    C12 = partial.solve(A, B, ridge=ridge)
+    if options.mask == "none":
+        C12 = partial.solve(A, B, ridge=ridge)
+    else:
+        C12 = fmap.solve_penalised(B, A, jnp.asarray(full.evals[:k]),
+                                   jnp.asarray(part.evals[:pair.rank]), options.mask,
+                                   options.alpha)
     e1, e2 = jnp.asarray(full.evecs), jnp.asarray(part.evecs)
     p2p = np.asarray(partial.to_p2p(C12, e1, e2))
     p2p_zo = None

@@ -2,6 +2,8 @@
 `matching.match_partial`) on generated shapes whose correspondences are exact: a limb and a
 part cut away from a bent copy of it, triangulated independently."""
 
+import dataclasses
+
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -97,11 +99,33 @@ def test_point_map_and_rank_aware_zoomout(case):
     from fmapjax.pipeline import match_partial
 
     C12, p2p, p2p_zo = match_partial(jnp.asarray(f_full), jnp.asarray(f_part), pair, K,
-                                     EvalConfig(zoomout_k=110, zoomout_step=5))
+                                     EvalConfig(mask="none", zoomout_k=110, zoomout_step=5))
     assert C12.shape == (pair.rank, K)
     assert case["error"](p2p) < 14.0  # measured 9.95
     assert case["error"](p2p_zo) < 6.0  # measured 5.57
     assert case["error"](p2p_zo) < case["error"](p2p)
+
+
+def test_the_resolvent_mask_on_both_spectra_holds_the_map_to_its_slanted_diagonal(case):
+    # With the partial shape's features drowned in noise (twice their spread), the plain
+    # solve's map scores 13.0; the resolvent mask on the two spectra (slanted: the partial
+    # shape's eigenvalues grow faster) keeps C12 near the truth's band: 2.36 at alpha 100.
+    # The same mask made square (the full shape's first eigenvalues standing in for the
+    # partial shape's) holds it to the wrong band: 8.11 (measured 2026-12-18).
+    from fmapjax.config import EvalConfig
+    from fmapjax.pipeline import match_partial
+
+    pair, (f_full, f_part) = case["pair"], case["feats"]
+    noisy = f_part + 2.0 * f_part.std() * np.random.default_rng(0).normal(size=f_part.shape)
+    args = (jnp.asarray(f_full), jnp.asarray(noisy.astype(np.float32)), pair, K)
+    plain = case["error"](match_partial(*args, EvalConfig(mask="none"), 0.01, False)[1])
+    masked = case["error"](match_partial(*args, EvalConfig(alpha=100.0), 0.01, False)[1])
+    assert masked < 0.4 * plain, (masked, plain)
+    square = dataclasses.replace(pair, partial=dataclasses.replace(
+        pair.partial, evals=pair.full.evals[:len(pair.partial.evals)]))
+    wrong = case["error"](match_partial(*args[:2], square, K, EvalConfig(alpha=100.0), 0.01,
+                                        False)[1])
+    assert wrong > 2 * masked, (wrong, masked)
 
 
 def test_loss_is_lower_at_the_true_alignment_than_at_turned_ones(case):
