@@ -184,27 +184,36 @@ def test_a_remeshed_copy_maps_onto_its_original(data_root, shared_cache):
 ERROR_ON_A_REMESHED_COPY = 2.0
 
 
+def _match_a_copy_of_095_to_087(data_root, cache, make_copy):
+    """`fmapjax.match` of FAUST_r tr_reg_087 (SRC) and `make_copy(tr_reg_095, rng)` (TGT,
+    its rows kept): (the result, its log lines, p2p_21 -> mean geodesic error)."""
+    from fmapjax import evaluate, geodesics, mesh as M
+    from fmapjax.data import datasets
+
+    src = datasets.load_shape("FAUST_r", "tr_reg_087", data_root)
+    tgt = datasets.load_shape("FAUST_r", "tr_reg_095", data_root)
+    lines = []
+    result = fmapjax.match(src, make_copy(tgt, np.random.default_rng(0)), cache_dir=cache,
+                           log=lines.append)
+    vts1 = datasets.load_vts("FAUST_r", "tr_reg_087", src.n_vertices, data_root, src.kept)
+    vts2 = datasets.load_vts("FAUST_r", "tr_reg_095", tgt.n_vertices, data_root, tgt.kept)
+    dist = geodesics.source_rows(M.normalise(src), vts1)
+    return result, lines, lambda p2p: evaluate.geodesic_errors(p2p, vts1, vts2, dist, 1.0).mean()
+
+
 def test_the_half_turn_check_is_refereed_by_the_axiomatic_map(data_root, shared_cache):
     # FAUST_r tr_reg_087 -> tr_reg_095 with TGT's vertices jittered by 10% of an edge:
     # the TGT frame's confidence is low (0.12), and the learned map with TGT half-turned
     # keeps more orientation (0.94 against 0.84) and distorts less (0.094 against 0.114)
     # than the right one, yet scores 53.0 against 8.3. Read against the axiomatic map
     # (which keeps orientation here), it lies 0.268 off, the right one 0.085 (2026-12-17).
-    from fmapjax import evaluate, geodesics, mesh as M, remesh
-    from fmapjax.data import datasets
+    from fmapjax import remesh
 
-    src = datasets.load_shape("FAUST_r", "tr_reg_087", data_root)
-    tgt = datasets.load_shape("FAUST_r", "tr_reg_095", data_root)
-    copy = remesh.jitter(tgt, 0.1, np.random.default_rng(0))
-    lines = []
-    result = fmapjax.match(src, copy, cache_dir=shared_cache, log=lines.append)
+    result, lines, error = _match_a_copy_of_095_to_087(
+        data_root, shared_cache, lambda tgt, rng: remesh.jitter(tgt, 0.1, rng))
     check = [line for line in lines if "half turned about up" in line]
     assert len(check) == 1 and check[0].endswith("-> kept"), lines
-    vts1 = datasets.load_vts("FAUST_r", "tr_reg_087", src.n_vertices, data_root, src.kept)
-    vts2 = datasets.load_vts("FAUST_r", "tr_reg_095", tgt.n_vertices, data_root, tgt.kept)
-    dist = geodesics.source_rows(M.normalise(src), vts1)
-    learned = evaluate.geodesic_errors(result.candidates["learned"], vts1, vts2, dist, 1.0)
-    assert learned.mean() < 12.0  # 8.3 measured; the half-turned map scores > 50
+    assert error(result.candidates["learned"]) < 12.0  # 8.3 measured; the half-turned map scores > 50
 
 
 def test_the_agreement_check_runs_after_the_half_turn_check(data_root, shared_cache):
@@ -214,20 +223,12 @@ def test_the_agreement_check_runs_after_the_half_turn_check(data_root, shared_ca
     # +90° (learned 30.7, and its confidence hid the 0.00 from the half-turn check, so the
     # default kept the axiomatic 26.95); after the half-turn check, the map scores 4.88
     # and the check keeps it (2026-12-18).
-    from fmapjax import evaluate, geodesics, mesh as M, remesh
-    from fmapjax.data import datasets
+    from fmapjax import remesh
 
-    src = datasets.load_shape("FAUST_r", "tr_reg_087", data_root)
-    tgt = datasets.load_shape("FAUST_r", "tr_reg_095", data_root)
-    copy = remesh.flip_edges(tgt, 0.3, np.random.default_rng(0))
-    lines = []
-    result = fmapjax.match(src, copy, cache_dir=shared_cache, log=lines.append)
+    result, lines, error = _match_a_copy_of_095_to_087(
+        data_root, shared_cache, lambda tgt, rng: remesh.flip_edges(tgt, 0.3, rng))
     assert any("half turned about up" in line and line.endswith("-> turned") for line in lines)
-    vts1 = datasets.load_vts("FAUST_r", "tr_reg_087", src.n_vertices, data_root, src.kept)
-    vts2 = datasets.load_vts("FAUST_r", "tr_reg_095", tgt.n_vertices, data_root, tgt.kept)
-    dist = geodesics.source_rows(M.normalise(src), vts1)
-    error = evaluate.geodesic_errors(result.p2p_21, vts1, vts2, dist, 1.0).mean()
-    assert error < 10.0, (error, result.method)  # 4.88 measured; the old order 26.95
+    assert error(result.p2p_21) < 10.0, result.method  # 4.88 measured; the old order 26.95
 
 
 def test_src_goes_into_the_frame_of_the_models_frame_reference(tiny_model):
