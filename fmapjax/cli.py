@@ -140,6 +140,8 @@ def _match(args) -> int:
     from fmapjax.mesh import read_mesh
 
     jobs = _match_jobs(args)  # every argument checked before the first match
+    if args.method is None:
+        args.method = "partial" if args.partial else "auto"
     if args.adapt < 0:
         raise InputError(f"--adapt {args.adapt}: give a number of steps >= 0")
     if args.adapt and args.method == "axiomatic":
@@ -485,14 +487,15 @@ def build_parser() -> argparse.ArgumentParser:
                         "relative to FILE's folder, # comments), in one process; --out is "
                         "then a folder receiving SRCSTEM__TGTSTEM.txt/.npy")
     m.add_argument("--out", required=True, help="output prefix (with --pairs: a folder)")
-    m.add_argument("--method", default="auto",
+    m.add_argument("--method", default=None,
                    choices=["auto", "learned", "axiomatic", "partial"],
-                   help="auto (default): with a model (given or shipped), both the learned and "
-                        "the axiomatic map, keeping the better by an intrinsic score "
-                        "(orientation kept, geodesic distortion; fmapjax.quality); without "
-                        "one, axiomatic. With --partial: auto also runs the full-shape "
-                        "matcher when TGT has at least half of SRC's area and keeps the "
-                        "better map by the same score; partial, the partial model alone")
+                   help="auto (the default for full shapes): with a model (given or shipped), "
+                        "both the learned and the axiomatic map, keeping the better by an "
+                        "intrinsic score (orientation kept, geodesic distortion; "
+                        "fmapjax.quality); without one, axiomatic. With --partial: partial "
+                        "(the default), the partial model's map; auto also runs the "
+                        "full-shape matcher when TGT has at least half of SRC's area and "
+                        "keeps the better map by the same score")
     m.add_argument("--checkpoint", default=None,
                    help="a run folder, a saved model folder or a shipped model's name (default: "
                         "the shipped human model; animals: smal_cpu)")

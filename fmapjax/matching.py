@@ -361,11 +361,14 @@ def align_meshes(meshes, reference, model=None, learned: bool = False,
 # Partial shapes
 
 MIN_PIECE_SHARE = 0.005  # of the full shape's area: a partial input's smaller pieces are debris
-PARTIAL_METHODS = ("auto", "partial")
+PARTIAL_METHODS = ("partial", "auto")
 # From this share of FULL's area on, PARTIAL is nearly a whole shape and 'auto' also runs the
 # full-shape matcher (`match`), keeping the map `quality.choose` prefers. On SHREC'16's 16
 # baseline test pairs the full matcher won only at shares 0.68-0.88 (holes) and lost at
-# every share up to 0.49 (docs/RESULTS.md, "Partial shapes").
+# every share up to 0.49. Since the partial map's slanted solve (2026-12-18) 'auto' is no
+# longer the default: over 32 test pairs it took the full map 6 times, 4 right and 2 wrong
+# (`holes_david_shape_5`: 9.87 -> 63.10, a half-turned full map that keeps orientation),
+# per-pair mean 19.97 -> 21.54 (docs/RESULTS.md, "Partial shapes").
 WHOLE_SHARE = 0.5
 
 
@@ -424,7 +427,7 @@ def resolve_partial_model(model) -> Model:
 
 
 def match_partial(full, part, model=None, zoomout: bool = True, cache_dir=None,
-                  log=None, method: str = "auto", full_model=None) -> PartialMatchResult:
+                  log=None, method: str = "partial", full_model=None) -> PartialMatchResult:
     """Match the partial shape `part` into the full shape `full` (`Mesh`es or mesh file
     paths, in the same units and in the frame the model was trained in: for the shipped
     model, SHREC'16's files' frames, docs/RESULTS.md). FULL is kept in one piece
@@ -432,7 +435,7 @@ def match_partial(full, part, model=None, zoomout: bool = True, cache_dir=None,
     area. `InputError` names the input when nothing is left of PARTIAL, when it has more
     area than FULL, or when its rank is 0.
 
-    method: 'partial', the partial model's map alone; 'auto' (default), the same, and where
+    method: 'partial' (default), the partial model's map alone; 'auto', the same, and where
     PARTIAL has at least `WHOLE_SHARE` of FULL's area also the full-shape matcher's
     (`match`, with `full_model`: None, the shipped one), the map kept by `quality.choose`
     (orientation, then geodesic distortion), which needs no ground truth."""

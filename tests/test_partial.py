@@ -262,19 +262,22 @@ def test_auto_keeps_the_better_of_the_partial_and_the_full_matcher_s_maps(case, 
     monkeypatch.setattr(matching, "match", stand_in(truth))
     alone = matching.match_partial(full.mesh, whole_mesh, tiny_partial_model, method="partial")
     assert alone.full is None and alone.method == "partial" and not asked
-    auto = matching.match_partial(full.mesh, whole_mesh, tiny_partial_model)
+    default = matching.match_partial(full.mesh, whole_mesh, tiny_partial_model)
+    assert default.full is None and not asked  # 'partial' is the default
+    auto = matching.match_partial(full.mesh, whole_mesh, tiny_partial_model, method="auto")
     assert asked == [whole_mesh.n_vertices] and set(auto.scores) == {"partial", "full"}
     assert auto.scores["full"].distortion < 0.5 * auto.scores["partial"].distortion
     assert auto.method == "full: learned" and np.array_equal(auto.p2p_21, truth)
 
     monkeypatch.setattr(matching, "match", stand_in(collapsed))
-    auto = matching.match_partial(full.mesh, whole_mesh, tiny_partial_model)
+    auto = matching.match_partial(full.mesh, whole_mesh, tiny_partial_model, method="auto")
     assert auto.scores["full"].distortion > auto.scores["partial"].distortion
     assert auto.method == "partial" and np.array_equal(auto.p2p_21, alone.p2p_21)
 
     # below WHOLE_SHARE of FULL's area the full matcher is not asked
     asked.clear()
-    assert matching.match_partial(full.mesh, case["part"].mesh, tiny_partial_model).full is None
+    assert matching.match_partial(full.mesh, case["part"].mesh, tiny_partial_model,
+                                  method="auto").full is None
     assert not asked
     with pytest.raises(InputError, match="method="):
         matching.match_partial(full.mesh, whole_mesh, tiny_partial_model, method="learned")
