@@ -137,9 +137,11 @@ class PartialConfig:
     `test_share` of each class in test, a `val_share` of the rest kept out of training to
     choose the iteration), the rank cap of `partial.rank` (the paper's 40), and the loss's
     solve, norm and orthogonality weight (`losses.partial_loss`: ridge 0, relative false,
-    orthogonality 0 are the paper's); rotation_jitter: degrees of random turn of each
-    training partial shape (`prepare.sample_partial_batch`; 0, the paper: none).
-    `data.k` is the full shape's basis (the paper's 60)."""
+    orthogonality 0 are the paper's; alpha > 0: X solved through the resolvent mask at
+    that weight, as inference solves it, instead of `ridge`'s least squares);
+    rotation_jitter: degrees of random turn of each training partial shape
+    (`prepare.sample_partial_batch`; 0, the paper: none). `data.k` is the full shape's
+    basis (the paper's 60)."""
 
     kinds: tuple = ("cuts", "holes")
     seed: int = 0
@@ -150,6 +152,7 @@ class PartialConfig:
     relative: bool = False
     orthogonality: float = 0.0
     rotation_jitter: float = 0.0
+    alpha: float = 0.0
 
 
 @dataclasses.dataclass(frozen=True)

@@ -105,7 +105,8 @@ def supervised_from_p2p(C12, p2p_21, evecs1, evecs_trans2) -> jax.Array:
 
 
 def partial_loss(A_partial, B_full, evals_full, mask=None, ridge: float = 0.0,
-                 relative: bool = False, orthogonality: float = 0.0) -> jax.Array:
+                 relative: bool = False, orthogonality: float = 0.0,
+                 evals_partial=None, alpha: float = 0.0) -> jax.Array:
     """The paper's partial-matching loss off(XᵀΛX) (`partial.off_diagonal`, `relative` to
     ‖XᵀΛX‖² or not), X solved from the partial shape's descriptors A_partial (r, d) and the
     full shape's B_full (k, d) (`partial.solve` with `ridge`; rows of A where `mask` (r,)
@@ -115,8 +116,20 @@ def partial_loss(A_partial, B_full, evals_full, mask=None, ridge: float = 0.0,
     The paper's loss is the first term alone (ridge 0, not relative, orthogonality 0). On
     SHREC'16 it is minimised by features that are nearly constant: A and B then live in
     their first row, C12 has rank one, and XᵀΛX is diagonal for a meaningless map
-    (docs/LAB_NOTES.md); the orthogonality term rules that out."""
-    C12 = partial.solve(A_partial, B_full, mask, ridge)
+    (docs/LAB_NOTES.md); the orthogonality term rules that out.
+
+    alpha > 0: X solved instead as inference solves it (`pipeline.match_partial`):
+    `fmap.solve_penalised` with the resolvent mask on evals_full (k,) and evals_partial (r,)
+    at that weight (padded rows, where `mask` is 0, come out 0 as with `partial.solve`)."""
+    if alpha > 0:
+        A, E = A_partial, evals_partial
+        if mask is not None:
+            # padded eigenvalues (past the rank, above the full basis's largest) set to 0, so
+            # that the mask's scale, the joint maximum, is inference's
+            A, E = A * mask[:, None], E * mask
+        C12 = solve_penalised(B_full, A, evals_full, E, "resolvent", alpha)
+    else:
+        C12 = partial.solve(A_partial, B_full, mask, ridge)
     loss = partial.off_diagonal(C12, evals_full, relative)
     if orthogonality:
         loss = loss + orthogonality * partial.orthogonality_energy(C12, mask)

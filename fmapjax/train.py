@@ -66,16 +66,16 @@ def pair_losses(feats1, feats2, batch, weights, solver: str = "none", alpha: flo
 
 
 def partial_pair_losses(feats1, feats2, batch, ridge: float = 0.0, relative: bool = False,
-                        orthogonality: float = 0.0):
+                        orthogonality: float = 0.0, alpha: float = 0.0):
     """Per-pair (L (B,), terms) of partial pairs (`prepare.sample_partial_batch`: shape 1
     full, shape 2 partial, ranks padded to evecs_trans2's rows): `losses.partial_loss`
-    (with `ridge`, `relative`, `orthogonality`), vmapped."""
+    (with `ridge`, `relative`, `orthogonality`, `alpha`), vmapped."""
     B = jnp.einsum("bkn,bnd->bkd", batch["evecs_trans1"], feats1)
     A = jnp.einsum("bkn,bnd->bkd", batch["evecs_trans2"], feats2)
     masks = jax.vmap(lambda r: partial.rank_mask(r, A.shape[1]))(batch["rank"])
-    loss = jax.vmap(lambda a, b, e, m: losses.partial_loss(a, b, e, m, ridge, relative,
-                                                           orthogonality))(
-        A, B, batch["evals1"], masks)
+    loss = jax.vmap(lambda a, b, e1, e2, m: losses.partial_loss(
+        a, b, e1, m, ridge, relative, orthogonality, e2, alpha))(
+        A, B, batch["evals1"], batch["evals2"], masks)
     return loss, {"partial": loss}
 
 
@@ -99,7 +99,7 @@ def make_train_step(net: PointNet2Config, weights: losses.LossWeights, tx,
         if task == "partial":
             p = partial_config
             total, terms = partial_pair_losses(feats[:nb], feats[nb:], batch, p.ridge,
-                                               p.relative, p.orthogonality)
+                                               p.relative, p.orthogonality, p.alpha)
         else:
             total, terms = pair_losses(feats[:nb], feats[nb:], batch, weights, solver, alpha)
         return total.mean(), {name: v.mean() for name, v in terms.items()}

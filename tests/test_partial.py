@@ -128,6 +128,27 @@ def test_the_resolvent_mask_on_both_spectra_holds_the_map_to_its_slanted_diagona
     assert wrong > 2 * masked, (wrong, masked)
 
 
+def test_the_loss_can_solve_x_as_inference_does(case):
+    # partial.alpha > 0: the training loss reads off(XᵀΛX) of the very map inference solves
+    # (the resolvent-penalised solve on both spectra), and rows padded past the rank, as a
+    # batch pads them, change nothing
+    from fmapjax import fmap, losses
+
+    pair, (f_full, f_part) = case["pair"], case["feats"]
+    r, r_max = pair.rank, pair.rank + 5
+    B = fmap.project(jnp.asarray(pair.full.evecs_trans), jnp.asarray(f_full), K)
+    A = fmap.project(jnp.asarray(pair.partial.evecs_trans), jnp.asarray(f_part), r_max)
+    evals_full = jnp.asarray(pair.full.evals[:K])
+    C = fmap.solve_penalised(B, A[:r], evals_full, jnp.asarray(pair.partial.evals[:r]),
+                             "resolvent", 1000.0)
+    loss = losses.partial_loss(A.at[r:].set(7.0), B, evals_full, partial.rank_mask(r, r_max),
+                               relative=True, evals_partial=jnp.asarray(pair.partial.evals[:r_max]),
+                               alpha=1000.0)
+    assert np.isclose(float(loss), float(partial.off_diagonal(C, evals_full, True)), rtol=1e-4)
+    plain = losses.partial_loss(A[:r], B, evals_full, relative=True)
+    assert not np.isclose(float(loss), float(plain), rtol=1e-2)  # a different X
+
+
 def test_loss_is_lower_at_the_true_alignment_than_at_turned_ones(case):
     pair, full, part = case["pair"], case["full"], case["part"]
     r = pair.rank

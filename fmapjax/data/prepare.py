@@ -396,7 +396,8 @@ def sample_partial_batch(pairs: list[PartialPair], batch: int, n_points: int, se
     """B random partial pairs with n_points random points on each shape (`draw`), as the
     partial train step wants: xyz1 (full) / xyz2 (partial) (B, N, 3), evecs_trans1 (B, k, N),
     evecs_trans2 (B, rank_cap, N) (rows past a pair's rank are kept; `partial.rank_mask`
-    drops them), evals1 (B, k), rank (B,) int32. A pure function of (pairs, seed, step).
+    drops them), evals1 (B, k), evals2 (B, rank_cap), rank (B,) int32. A pure function of
+    (pairs, seed, step).
 
     rotation_jitter > 0: each partial shape is turned about a random axis through its
     centroid by a uniform random angle in [0, rotation_jitter] degrees (the full shape is
@@ -406,7 +407,8 @@ def sample_partial_batch(pairs: list[PartialPair], batch: int, n_points: int, se
         raise InputError(f"partial.rotation_jitter={rotation_jitter}: use degrees in [0, 180]")
     rng = np.random.default_rng([seed, step])
     turn_rng = np.random.default_rng([seed, step, 1])
-    out = {key: [] for key in ("xyz1", "xyz2", "evecs_trans1", "evecs_trans2", "evals1")}
+    out = {key: [] for key in ("xyz1", "xyz2", "evecs_trans1", "evecs_trans2", "evals1",
+                               "evals2")}
     ranks = []
     for i in rng.choice(len(pairs), batch, replace=len(pairs) < batch):
         pair = pairs[i]
@@ -421,6 +423,7 @@ def sample_partial_batch(pairs: list[PartialPair], batch: int, n_points: int, se
             out["xyz" + tag].append(xyz)
             out["evecs_trans" + tag].append(evecs_trans[:rank_cap] if tag == "2" else evecs_trans)
         out["evals1"].append(pair.full.evals)
+        out["evals2"].append(pair.partial.evals[:rank_cap])
         ranks.append(pair.rank)
     batch_arrays = {key: np.stack(v).astype(np.float32) for key, v in out.items()}
     return {**batch_arrays, "rank": np.asarray(ranks, np.int32)}
