@@ -119,15 +119,11 @@ def partial_loss(A_partial, B_full, evals_full, mask=None, ridge: float = 0.0,
     (docs/LAB_NOTES.md); the orthogonality term rules that out.
 
     alpha > 0: X solved instead as inference solves it (`pipeline.match_partial`):
-    `fmap.solve_penalised` with the resolvent mask on evals_full (k,) and evals_partial (r,)
-    at that weight (padded rows, where `mask` is 0, come out 0 as with `partial.solve`)."""
+    `partial.solve_penalised` with the resolvent mask on evals_full (k,) and evals_partial
+    (r,) at that weight."""
     if alpha > 0:
-        A, E = A_partial, evals_partial
-        if mask is not None:
-            # padded eigenvalues (past the rank, above the full basis's largest) set to 0, so
-            # that the mask's scale, the joint maximum, is inference's
-            A, E = A * mask[:, None], E * mask
-        C12 = solve_penalised(B_full, A, evals_full, E, "resolvent", alpha)
+        C12 = partial.solve_penalised(A_partial, B_full, evals_full, evals_partial,
+                                      "resolvent", alpha, mask)
     else:
         C12 = partial.solve(A_partial, B_full, mask, ridge)
     loss = partial.off_diagonal(C12, evals_full, relative)

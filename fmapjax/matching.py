@@ -138,6 +138,15 @@ class _Learned:
     score: quality.Score | None
 
 
+def _with_tgt_frame(model: Model, tgt: Mesh, learned: _Learned, a_tgt: Alignment, feats1,
+                    zoomout: bool, cache_dir) -> _Learned:
+    """`learned` made again with TGT in the frame `a_tgt` (SRC and its features `feats1`
+    kept); not yet scored."""
+    s2 = model.prepare("TGT", tgt, a_tgt, cache_dir)
+    C12, fitted, refined = model.match(learned.s1, s2, refine=zoomout, feats=(feats1, None))
+    return _Learned(learned.a_src, a_tgt, learned.s1, s2, C12, fitted, refined, None)
+
+
 def _half_turn_check(model: Model, tgt: Mesh, learned: _Learned, feats1, zoomout: bool,
                      cache_dir, say, intrinsic: np.ndarray | None = None) -> _Learned:
     """`learned`, or the learned map with TGT half-turned about up where that one is
@@ -146,12 +155,11 @@ def _half_turn_check(model: Model, tgt: Mesh, learned: _Learned, feats1, zoomout
     a = learned.a_tgt
     turned = Alignment(HALF_TURN @ a.rotation, a.confidence, a.method + "+half-turn")
     s1 = learned.s1
-    s2_turned = model.prepare("TGT", tgt, turned, cache_dir)
-    C12, fitted, refined = model.match(s1, s2_turned, refine=zoomout, feats=(feats1, None))
+    other = _with_tgt_frame(model, tgt, learned, turned, feats1, zoomout, cache_dir)
     kept_map = learned.fitted if learned.refined is None else learned.refined
-    half_map = fitted if refined is None else refined
+    half_map = other.fitted if other.refined is None else other.refined
     kept = quality.score(kept_map, s1.mesh, learned.s2.mesh)
-    half = quality.score(half_map, s1.mesh, s2_turned.mesh)
+    half = quality.score(half_map, s1.mesh, other.s2.mesh)
     line = (f"  TGT frame confidence {a.confidence:.2f}: half turned about up, the learned map "
             f"keeps orientation {half.orientation:.2f} against {kept.orientation:.2f}, "
             f"distortion {half.distortion:.3f} against {kept.distortion:.3f}")
@@ -170,7 +178,7 @@ def _half_turn_check(model: Model, tgt: Mesh, learned: _Learned, feats1, zoomout
     say(line + (" -> turned" if better else " -> kept"))
     if not better:
         return dataclasses.replace(learned, score=kept)
-    return _Learned(learned.a_src, turned, s1, s2_turned, C12, fitted, refined, half)
+    return dataclasses.replace(other, score=half)
 
 
 def src_rotation(src: Mesh, model: Model, cache_dir=None) -> Alignment:
@@ -257,9 +265,7 @@ def _agreement_check(model: Model, src: Mesh, tgt: Mesh, learned: _Learned, feat
         return learned
     say(f"  TGT turned about up by the agreement check ({a.method}, confidence "
         f"{a.confidence:.2f}): {np.round(a.rotation, 3).tolist()}")
-    s2 = model.prepare("TGT", tgt, a, cache_dir)
-    C12, fitted, refined = model.match(learned.s1, s2, refine=zoomout, feats=(feats1, None))
-    return _Learned(learned.a_src, a, learned.s1, s2, C12, fitted, refined, None)
+    return _with_tgt_frame(model, tgt, learned, a, feats1, zoomout, cache_dir)
 
 
 def match(src, tgt, method: str = "auto", model=None, align_inputs: bool = True,

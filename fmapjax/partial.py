@@ -25,6 +25,7 @@ import numpy as np
 
 from fmapjax import programs
 from fmapjax.errors import InputError
+from fmapjax import fmap
 from fmapjax.fmap import check_finite, default_chunk, from_p2p, nn_query
 
 RANK_CAP = 40  # the paper's
@@ -64,6 +65,21 @@ def solve(A: jax.Array, B: jax.Array, mask: jax.Array | None = None,
     G = B @ B.T
     G = G + ridge * jnp.trace(G) / B.shape[0] * jnp.eye(B.shape[0], dtype=B.dtype)
     return jnp.linalg.solve(G, B @ A.T).T
+
+
+def solve_penalised(A: jax.Array, B: jax.Array, evals_full: jax.Array,
+                    evals_partial: jax.Array, penalty: str = "resolvent", alpha: float = 1.0,
+                    mask: jax.Array | None = None) -> jax.Array:
+    """C12 (r, k) by `fmap.solve_penalised` from the partial shape's descriptors A (r, d)
+    and the full shape's B (k, d), with the `penalty` mask on evals_full (k,) and
+    evals_partial (r,): the resolvent mask, zero where the two eigenvalues match, runs
+    along the slanted diagonal (a partial shape's eigenvalues grow faster), a soft form of
+    Rodolà et al.'s prior. Rows where `mask` (r,) is 0 are padding: they come out 0, and
+    their eigenvalues (past the rank, above the full basis's largest) count as 0, so the
+    mask's scale (the joint maximum) is the unpadded pair's."""
+    if mask is not None:
+        A, evals_partial = A * mask[:, None], evals_partial * mask
+    return fmap.solve_penalised(B, A, evals_full, evals_partial, penalty, alpha)
 
 
 def off_diagonal(C12: jax.Array, evals_full: jax.Array, relative: bool = False) -> jax.Array:

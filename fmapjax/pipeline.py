@@ -242,10 +242,9 @@ def match_partial(feats_full, feats_partial, pair: PartialPair, k: int,
     (shape 2): p2p_21 maps the partial shape's vertices to the full one's, 0-based.
 
     C12 from the full shape's first k eigenfunctions and the partial shape's first r =
-    `pair.rank`: by `fmap.solve_penalised` with `options.mask` and `options.alpha` (the
-    resolvent mask on the two spectra's own eigenvalues is slanted, since the partial
-    shape's grow faster: a soft form of Rodolà et al.'s slanted-diagonal prior), or for
-    mask 'none' by the training loss's `partial.solve` (with `ridge`). ZoomOut along the
+    `pair.rank`: by `partial.solve_penalised` with `options.mask` and `options.alpha` (the
+    resolvent mask on the two spectra, slanted), or for mask 'none' by the training loss's
+    `partial.solve` (with `ridge`). ZoomOut along the
     rank (`partial.zoomout`) to `options.zoomout_k` full eigenfunctions in steps of
     `options.zoomout_step`."""
     full, part = pair.full, pair.partial
@@ -254,9 +253,9 @@ def match_partial(feats_full, feats_partial, pair: PartialPair, k: int,
     if options.mask == "none":
         C12 = partial.solve(A, B, ridge=ridge)
     else:
-        C12 = fmap.solve_penalised(B, A, jnp.asarray(full.evals[:k]),
-                                   jnp.asarray(part.evals[:pair.rank]), options.mask,
-                                   options.alpha)
+        C12 = partial.solve_penalised(A, B, jnp.asarray(full.evals[:k]),
+                                      jnp.asarray(part.evals[:pair.rank]), options.mask,
+                                      options.alpha)
     e1, e2 = jnp.asarray(full.evecs), jnp.asarray(part.evecs)
     p2p = np.asarray(partial.to_p2p(C12, e1, e2))
     p2p_zo = None
