@@ -119,7 +119,8 @@ class EvalConfig:
     ('resolvent', 'laplacian' or 'none' = the training lstsq) of relative weight `alpha`
     (`pipeline.match_features`, and for partial models `pipeline.match_partial`, whose
     best weight is far larger: 1000 for the shipped one); ZoomOut from k to `zoomout_k`
-    in steps of `zoomout_step`."""
+    in steps of `zoomout_step`, then `bijective_steps` of `zoomout.bijective` with the map
+    solved the other way from the same features (0: none; full shapes only)."""
 
     points: str = "vertices"
     surface_points: int = 3000
@@ -128,6 +129,7 @@ class EvalConfig:
     alpha: float = 1.0
     zoomout_k: int = 110
     zoomout_step: int = 5
+    bijective_steps: int = 0
 
 
 @dataclasses.dataclass(frozen=True)

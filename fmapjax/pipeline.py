@@ -35,7 +35,8 @@ class AxiomaticConfig:
     (Laplacian penalty with `mask`, 'resolvent' or 'laplacian') + w_dcomm (commutativity
     with the descriptors' multiplication operators) + w_orient (with their orientation
     operators), each term divided by its scale at C = 0 or C = I so the weights are
-    relative. ZoomOut from k to `zoomout_k` in steps of `zoomout_step`.
+    relative. ZoomOut from k to `zoomout_k` in steps of `zoomout_step`, then
+    `bijective_steps` of `zoomout.bijective` with the map fitted the other way (0: none).
     """
 
     k: int = 30
@@ -49,6 +50,7 @@ class AxiomaticConfig:
     mask: str = "resolvent"
     zoomout_k: int = 110
     zoomout_step: int = 5
+    bijective_steps: int = 0
 
     @property
     def k_spectrum(self) -> int:
@@ -73,16 +75,22 @@ class Match:
 
 
 def fit_axiomatic(mesh1: Mesh, s1: Spectrum, mesh2: Mesh, s2: Spectrum,
-                  config: AxiomaticConfig) -> jnp.ndarray:
-    """C12 (k, k) minimising the axiomatic energy of `config` (closed form, one solve)."""
+                  config: AxiomaticConfig, both: bool = False):
+    """C12 (k, k) minimising the axiomatic energy of `config` (closed form, one solve);
+    both: (C12, C21), C21 from the same descriptors the other way (a second solve)."""
+    t1, t2 = (shape_terms(m, s, config) for m, s in ((mesh1, s1), (mesh2, s2)))
+    ev1, ev2 = s1.evals[:config.k], s2.evals[:config.k]
+    C12 = _fit_terms(*t1, *t2, ev1, ev2, config)
+    return (C12, _fit_terms(*t2, *t1, ev2, ev1, config)) if both else C12
+
+
+def shape_terms(mesh: Mesh, spec: Spectrum, config: AxiomaticConfig) -> tuple:
+    """`_shape_terms` of one shape for `config`."""
     k, kd = config.k, config.k_descr
-    parts = []
-    for mesh, spec in ((mesh1, s1), (mesh2, s2)):
-        grad, normals, face_area = descriptors.face_gradient_basis(mesh.vertices, mesh.faces)
-        parts += _shape_terms(spec.evals[:kd], spec.evecs[:, :max(k, kd)], spec.mass,
-                              spec.evecs_trans[:k], grad, normals, face_area, mesh.faces,
-                              k=k, n_descr=config.n_descr, step=config.descr_step)
-    return _fit_terms(*parts, s1.evals[:k], s2.evals[:k], config)
+    grad, normals, face_area = descriptors.face_gradient_basis(mesh.vertices, mesh.faces)
+    return _shape_terms(spec.evals[:kd], spec.evecs[:, :max(k, kd)], spec.mass,
+                        spec.evecs_trans[:k], grad, normals, face_area, mesh.faces,
+                        k=k, n_descr=config.n_descr, step=config.descr_step)
 
 
 # One program each (kept between processes): eagerly, these were ~110 small programs, each
@@ -154,7 +162,9 @@ def match_axiomatic(mesh1: Mesh, mesh2: Mesh, config: AxiomaticConfig = Axiomati
     t["spectrum"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    C12 = fit_axiomatic(mesh1, s1, mesh2, s2, config)
+    both = refine and config.bijective_steps > 0
+    fitted = fit_axiomatic(mesh1, s1, mesh2, s2, config, both)
+    C12, C21 = fitted if both else (fitted, None)
     evecs1, evecs2 = jnp.asarray(s1.evecs), jnp.asarray(s2.evecs)
     p2p_21 = fmap.to_p2p(C12, evecs1, evecs2).block_until_ready()
     t["fit"] = time.perf_counter() - t0
@@ -164,6 +174,13 @@ def match_axiomatic(mesh1: Mesh, mesh2: Mesh, config: AxiomaticConfig = Axiomati
         t0 = time.perf_counter()
         C12_zo, p2p_21_zo = zoomout.zoomout(C12, evecs1, evecs2, jnp.asarray(s2.evecs_trans),
                                             config.zoomout_k, config.zoomout_step)
+        if C21 is not None:
+            p2p_12_zo = zoomout.zoomout(C21, evecs2, evecs1, jnp.asarray(s1.evecs_trans),
+                                        config.zoomout_k, config.zoomout_step)[1]
+            p2p_21_zo = refine_bijective(p2p_21_zo, p2p_12_zo, s1, s2, config.zoomout_k,
+                                         config.bijective_steps)
+            C12_zo = fmap.from_p2p(jnp.asarray(p2p_21_zo), evecs1[:, :config.zoomout_k],
+                                   jnp.asarray(s2.evecs_trans[:config.zoomout_k]))
         p2p_21_zo = np.asarray(p2p_21_zo)
         C12_zo = np.asarray(C12_zo)
         t["zoomout"] = time.perf_counter() - t0
@@ -205,7 +222,22 @@ def match_features(feats1, spec1, feats2, spec2, k: int, options: EvalConfig = E
     """
     A = fmap.project(jnp.asarray(spec1.evecs_trans), feats1, k)
     B = fmap.project(jnp.asarray(spec2.evecs_trans), feats2, k)
-    return match_projections(A, spec1, B, spec2, options, options.zoomout_k if refine else None)
+    C12, p2p, p2p_zo = match_projections(A, spec1, B, spec2, options,
+                                         options.zoomout_k if refine else None)
+    if refine and options.bijective_steps:  # C21 from the same features, the other way
+        p2p_12_zo = match_projections(B, spec2, A, spec1, options, options.zoomout_k)[2]
+        p2p_zo = refine_bijective(p2p_zo, p2p_12_zo, spec1, spec2, options.zoomout_k,
+                                  options.bijective_steps)
+    return C12, p2p, p2p_zo
+
+
+def refine_bijective(p2p_21, p2p_12, spec1, spec2, k: int, steps: int) -> np.ndarray:
+    """p2p_21 (n2,) after `steps` of `zoomout.bijective` at size k with p2p_12 (n1,), both
+    0-based and ZoomOut's results each way; spec1, spec2: `Spectrum`s or `Shape`s with at
+    least k eigenpairs."""
+    return np.asarray(zoomout.bijective(
+        p2p_21, p2p_12, jnp.asarray(spec1.evecs[:, :k]), jnp.asarray(spec2.evecs[:, :k]),
+        jnp.asarray(spec1.evecs_trans[:k]), jnp.asarray(spec2.evecs_trans[:k]), steps)[0])
 
 
 def fmap_energy(A, spec1, B, spec2, options: EvalConfig = EvalConfig()) -> float:

@@ -1,14 +1,19 @@
-"""ZoomOut (Melzi et al. 2019): refine a functional map by spectral upsampling.
+"""ZoomOut (Melzi et al. 2019): refine a functional map by spectral upsampling; and the
+bijective steps of Ren et al.'s discrete optimisation (2021) that can follow it.
 
-From C12 (k0, k0), alternate p2p_21 = nearest neighbours of evecs2[:, :k] among
+`zoomout`: from C12 (k0, k0), alternate p2p_21 = nearest neighbours of evecs2[:, :k] among
 evecs1[:, :k] C12ᵀ, and C12 = evecs_trans2[:k'] evecs1[p2p_21, :k'], with k' = k + step,
 up to k_final. One `jit` per (n1, n2, k0, k_final, step): the loop is unrolled over the
 static sizes, so each step runs at its own size without masking.
+
+`bijective`: both point maps, p2p_21 and p2p_12, refined together at one size, each
+asked to agree with its own functional map and with the inverse of the other's.
 """
 
 from __future__ import annotations
 
 import jax
+import jax.numpy as jnp
 
 from fmapjax import programs
 from fmapjax.errors import InputError
@@ -44,3 +49,42 @@ def zoomout(C12: jax.Array, evecs1: jax.Array, evecs2: jax.Array, evecs_trans2: 
                          f"({evecs1.shape[1]}, {evecs2.shape[1]} eigenvectors)")
     return _zoomout(C12, evecs1, evecs2, evecs_trans2, k_final=k_final, step=step,
                     chunk=default_chunk(evecs1.shape[0]))
+
+
+@programs.kept(static_argnames=("iterations", "chunk1", "chunk2"))
+def _bijective(p2p_21, p2p_12, evecs1, evecs2, evecs_trans1, evecs_trans2, root_w, iterations,
+               chunk1, chunk2):
+    for _ in range(iterations):
+        C12 = from_p2p(p2p_21, evecs1, evecs_trans2)
+        C21 = from_p2p(p2p_12, evecs2, evecs_trans1)
+        p2p_21 = nn_query(jnp.concatenate([evecs1 @ C12.T, root_w * (evecs1 @ C21)], 1),
+                          jnp.concatenate([evecs2, root_w * evecs2], 1), chunk=chunk1)
+        p2p_12 = nn_query(jnp.concatenate([evecs2 @ C21.T, root_w * (evecs2 @ C12)], 1),
+                          jnp.concatenate([evecs1, root_w * evecs1], 1), chunk=chunk2)
+    return p2p_21, p2p_12
+
+
+def bijective(p2p_21: jax.Array, p2p_12: jax.Array, evecs1: jax.Array, evecs2: jax.Array,
+              evecs_trans1: jax.Array, evecs_trans2: jax.Array, iterations: int,
+              weight: float = 1.0) -> tuple[jax.Array, jax.Array]:
+    """Refine the two point maps p2p_21 (n2,) and p2p_12 (n1,) (0-based) together at the
+    bases' size k: evecs1 (n1, k), evecs2 (n2, k), evecs_trans1 (k, n1), evecs_trans2
+    (k, n2).
+
+    Each of `iterations` steps takes C12 = evecs_trans2 evecs1[p2p_21] and C21 likewise,
+    then p2p_21[i] = argmin_j ‖Φ1_j C12ᵀ − Φ2_i‖² + weight ‖Φ1_j C21 − Φ2_i‖² (ZoomOut's
+    coupling, and bijectivity: Π21 Φ1 C21 = Φ2 C12 C21 ≈ Φ2), and p2p_12 symmetrically:
+    Ren et al. 2021's coupling and bijectivity energies. Where one direction is
+    better resolved (a triangulation denser on one side), the other borrows it. Returns
+    (p2p_21, p2p_12).
+    """
+    k = evecs1.shape[1]
+    if evecs2.shape[1] != k or evecs_trans1.shape[0] != k or evecs_trans2.shape[0] != k:
+        raise InputError(f"bases of one size k needed, got {evecs1.shape[1]}, "
+                         f"{evecs2.shape[1]}, {evecs_trans1.shape[0]}, {evecs_trans2.shape[0]}")
+    if iterations < 1 or weight < 0:
+        raise InputError(f"need iterations ≥ 1 and weight ≥ 0, got {iterations}, {weight}")
+    return _bijective(jnp.asarray(p2p_21), jnp.asarray(p2p_12), evecs1, evecs2, evecs_trans1,
+                      evecs_trans2, jnp.sqrt(jnp.float32(weight)), iterations=iterations,
+                      chunk1=default_chunk(evecs1.shape[0]),
+                      chunk2=default_chunk(evecs2.shape[0]))

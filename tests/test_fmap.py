@@ -16,7 +16,8 @@ def pair(limb_pair):
     m1, m2 = M.normalise(s1.mesh), M.normalise(s2.mesh)
     sp1, sp2 = eigenpairs(m1, 60), eigenpairs(m2, 60)
     d1 = geodesics.distances(m1, np.arange(m1.n_vertices)).astype(np.float32)
-    return dict(sp1=sp1, sp2=sp2, gt=gt, d1=d1, n2=m2.n_vertices)
+    d2 = geodesics.distances(m2, np.arange(m2.n_vertices)).astype(np.float32)
+    return dict(sp1=sp1, sp2=sp2, gt=gt, d1=d1, d2=d2, n2=m2.n_vertices)
 
 
 def err(pair, p2p):
@@ -213,3 +214,28 @@ def test_penalised_solve_is_scale_free_and_reduces_to_its_parts(rng):
         assert float(jnp.abs(C - fmap.solve(A, B)).max()) > 1e-3
         with pytest.raises(InputError, match="mask='cotan'"):
             fmap.solve_penalised(A, B, ev1, ev2, "cotan")
+
+
+def test_bijective_steps_make_the_two_maps_agree_and_keep_accuracy(pair):
+    """From ZoomOut's maps each way, started from noisy maps, the bijective steps make
+    p2p_12 ∘ p2p_21 closer to the identity on shape 2 without losing accuracy."""
+    k = 40
+    e1, e2, et2 = basis(pair, k)
+    et1 = jnp.asarray(pair["sp1"].evecs_trans[:k], jnp.float32)
+    rng = np.random.default_rng(3)
+    C_gt = fmap.from_p2p(jnp.asarray(pair["gt"]), e1[:, :15], et2[:15])
+    p2p_21 = zoomout.zoomout(C_gt + jnp.asarray(rng.normal(scale=0.3, size=(15, 15)), jnp.float32),
+                             e1, e2, et2, k, 5)[1]
+    C_21 = C_gt.T + jnp.asarray(rng.normal(scale=0.3, size=(15, 15)), jnp.float32)
+    p2p_12 = zoomout.zoomout(C_21, e2, e1, et1, k, 5)[1]
+    d2 = pair["d2"]
+
+    def round_trip(p21, p12):  # how far shape 2's vertices land from themselves
+        return d2[np.arange(pair["n2"]), np.asarray(p12)[np.asarray(p21)]].mean()
+
+    b21, b12 = zoomout.bijective(p2p_21, p2p_12, e1, e2, et1, et2, 5)
+    assert b21.shape == p2p_21.shape and b12.shape == p2p_12.shape
+    assert round_trip(b21, b12) < 0.5 * round_trip(p2p_21, p2p_12)  # 0.17 measured; 0.84 at weight 0
+    assert err(pair, b21) < err(pair, p2p_21)  # 2.42 against 2.57
+    with pytest.raises(InputError, match="one size"):
+        zoomout.bijective(p2p_21, p2p_12, e1, e2[:, :10], et1, et2, 5)
