@@ -74,14 +74,12 @@ class Match:
         return self.p2p_21 if self.p2p_21_zo is None else self.p2p_21_zo
 
 
-def fit_axiomatic(mesh1: Mesh, s1: Spectrum, mesh2: Mesh, s2: Spectrum,
-                  config: AxiomaticConfig, both: bool = False):
-    """C12 (k, k) minimising the axiomatic energy of `config` (closed form, one solve);
-    both: (C12, C21), C21 from the same descriptors the other way (a second solve)."""
-    t1, t2 = (shape_terms(m, s, config) for m, s in ((mesh1, s1), (mesh2, s2)))
-    ev1, ev2 = s1.evals[:config.k], s2.evals[:config.k]
-    C12 = _fit_terms(*t1, *t2, ev1, ev2, config)
-    return (C12, _fit_terms(*t2, *t1, ev2, ev1, config)) if both else C12
+def fit_terms(terms1: tuple, s1: Spectrum, terms2: tuple, s2: Spectrum,
+              config: AxiomaticConfig) -> jnp.ndarray:
+    """C12 (k, k) minimising the axiomatic energy of `config` (closed form, one solve) from
+    each shape's `shape_terms` and spectrum; C21 is fit_terms(terms2, s2, terms1, s1,
+    config), from the same terms."""
+    return _fit_terms(*terms1, *terms2, s1.evals[:config.k], s2.evals[:config.k], config)
 
 
 def shape_terms(mesh: Mesh, spec: Spectrum, config: AxiomaticConfig) -> tuple:
@@ -162,9 +160,9 @@ def match_axiomatic(mesh1: Mesh, mesh2: Mesh, config: AxiomaticConfig = Axiomati
     t["spectrum"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    both = refine and config.bijective_steps > 0
-    fitted = fit_axiomatic(mesh1, s1, mesh2, s2, config, both)
-    C12, C21 = fitted if both else (fitted, None)
+    t1, t2 = shape_terms(mesh1, s1, config), shape_terms(mesh2, s2, config)
+    C12 = fit_terms(t1, s1, t2, s2, config)
+    C21 = fit_terms(t2, s2, t1, s1, config) if refine and config.bijective_steps else None
     evecs1, evecs2 = jnp.asarray(s1.evecs), jnp.asarray(s2.evecs)
     p2p_21 = fmap.to_p2p(C12, evecs1, evecs2).block_until_ready()
     t["fit"] = time.perf_counter() - t0

@@ -74,9 +74,7 @@ def bijective(p2p_21: jax.Array, p2p_12: jax.Array, evecs1: jax.Array, evecs2: j
     Each of `iterations` steps takes C12 = evecs_trans2 evecs1[p2p_21] and C21 likewise,
     then p2p_21[i] = argmin_j ‖Φ1_j C12ᵀ − Φ2_i‖² + weight ‖Φ1_j C21 − Φ2_i‖² (ZoomOut's
     coupling, and bijectivity: Π21 Φ1 C21 = Φ2 C12 C21 ≈ Φ2), and p2p_12 symmetrically:
-    Ren et al. 2021's coupling and bijectivity energies. Where one direction is
-    better resolved (a triangulation denser on one side), the other borrows it. Returns
-    (p2p_21, p2p_12).
+    Ren et al. 2021's coupling and bijectivity energies. Returns (p2p_21, p2p_12).
     """
     k = evecs1.shape[1]
     if evecs2.shape[1] != k or evecs_trans1.shape[0] != k or evecs_trans2.shape[0] != k:
