@@ -134,6 +134,8 @@ def _match_jobs(args) -> list[tuple[str, str, Path]]:
 
 
 def _match(args) -> int:
+    import dataclasses
+
     from fmapjax import matching, pretrained
     from fmapjax.errors import InputError
     from fmapjax.evaluate import plot_transfer
@@ -166,6 +168,12 @@ def _match(args) -> int:
             raise InputError(f"--partial takes no {', '.join(bad)}: the partial model reads "
                              "the inputs in its own frame")
         model = matching.resolve_partial_model(args.checkpoint)
+        if args.frame_steps is not None:
+            steps = () if args.frame_steps == [0.0] else tuple(args.frame_steps)
+            model = dataclasses.replace(model, config=dataclasses.replace(
+                model.config, eval=dataclasses.replace(model.config.eval, frame_steps=steps)))
+    elif args.frame_steps is not None:
+        raise InputError("--frame-steps: the partial model's frame search, with --partial")
     for src, tgt, out in jobs:
         for path in (src, tgt):
             if path not in meshes:
@@ -391,7 +399,7 @@ def _eval_partial(args, model, out: Path) -> int:
                           np.sqrt(area(null)))
             feats[cls] = model.features(pair.full)
         null, dist, sqrt_area = nulls[cls]
-        _, p2p, p2p_zo = model.match_partial(pair, feats=(feats[cls], None))
+        _, p2p, p2p_zo, frame = model.match_partial(pair, feats_full=feats[cls])
         gt = datasets.load_baryc(name, pair.partial.mesh.n_vertices, null, args.data_root)
         e0, e1 = (evaluate.partial_errors(m, *gt, null.faces, dist, sqrt_area) for m in (p2p, p2p_zo))
         kind = name.split("_")[0]
@@ -399,7 +407,8 @@ def _eval_partial(args, model, out: Path) -> int:
         errors[kind][1].append(e1)
         rows.append({"shape": name, "kind": kind, "rank": pair.rank,
                      "n_vertices": int(len(p2p)), "error": float(e0.mean()),
-                     "error_zoomout": float(e1.mean())})
+                     "error_zoomout": float(e1.mean()),
+                     "frame_degrees": None if frame is None else round(frame.degrees, 2)})
     summary = {}
     for kind, (before, after) in errors.items():
         if before:
@@ -516,6 +525,12 @@ def build_parser() -> argparse.ArgumentParser:
                         "SRC's units: the partial model (shipped, or --checkpoint) maps every "
                         "vertex of TGT to SRC; inputs in the model's frame (for the shipped "
                         "one, SHREC'16's: docs/RESULTS.md)")
+    m.add_argument("--frame-steps", type=float, nargs="+", default=None, metavar="DEG",
+                   help="with --partial: rounds of the search for the frame of TGT's network "
+                        "input, in degrees (each round tries turns by ±DEG about x, y and z "
+                        "and keeps the least distorted map; fmapjax.pipeline."
+                        "search_partial_frame), e.g. 90 45 22.5 for a TGT in any frame; "
+                        "0: none, TGT as given; default: the model's own (eval.frame_steps)")
     m.set_defaults(run=_match)
 
     def data_args(q):

@@ -120,7 +120,10 @@ class EvalConfig:
     (`pipeline.match_features`, and for partial models `pipeline.match_partial`, whose
     best weight is far larger: 1000 for the shipped one); ZoomOut from k to `zoomout_k`
     in steps of `zoomout_step`, then `bijective_steps` of `zoomout.bijective` with the map
-    solved the other way from the same features (0: none; full shapes only)."""
+    solved the other way from the same features (0: none; full shapes only). Partial models
+    only, `frame_steps`: degrees of the rounds of `pipeline.search_partial_frame`, which
+    turns the partial shape's network input to the frame whose refined map is least
+    distorted (empty: the input as it is)."""
 
     points: str = "vertices"
     surface_points: int = 3000
@@ -130,6 +133,7 @@ class EvalConfig:
     zoomout_k: int = 110
     zoomout_step: int = 5
     bijective_steps: int = 0
+    frame_steps: tuple = ()
 
 
 @dataclasses.dataclass(frozen=True)

@@ -390,7 +390,9 @@ class PartialMatchResult:
       `MatchResult.method`); scores: `quality.score` of each candidate tried, by name.
     C12: (r, k) of the partial model's map; pair: the `PartialPair` as matched (rank, both
     shapes at the full shape's scale); full: the full-shape matcher's `MatchResult`, or
-    None where it did not run; notes: what was done to the inputs; seconds: time per stage.
+    None where it did not run; notes: what was done to the inputs; seconds: time per stage;
+    frame: the `pipeline.PartialFrame` of the partial model's map where the model searches
+    one (`eval.frame_steps`), else None.
     """
 
     p2p_21: np.ndarray
@@ -403,6 +405,7 @@ class PartialMatchResult:
     method: str = "partial"
     scores: dict = dataclasses.field(default_factory=dict)
     full: MatchResult | None = None
+    frame: object = None
 
     @property
     def mesh_src(self) -> Mesh:
@@ -470,13 +473,17 @@ def match_partial(full, part, model=None, zoomout: bool = True, cache_dir=None,
                            cfg.partial.rank_cap, cache_dir=cache_dir, rank_k=cfg.data.k)
     seconds = {"prepare": time.perf_counter() - t0}
     t1 = time.perf_counter()
-    C12, fitted, refined = model.match_partial(pair, refine=zoomout)
+    C12, fitted, refined, frame = model.match_partial(pair, refine=zoomout)
     seconds["match"] = time.perf_counter() - t1
     say(f"  rank r = {pair.rank} of k = {cfg.data.k} (PARTIAL has "
         f"{area(pair.partial.mesh):.0%} of FULL's area)")
+    if frame is not None:
+        say(f"  PARTIAL's network input turned by {frame.degrees:.0f}° (of {frame.tried} "
+            f"frames, the least distorted map: {frame.distortion:.3f}, as given "
+            f"{frame.distortion_as_given:.3f})")
     best = fitted if refined is None else refined
     result = PartialMatchResult(to_file_indices(best, full, partial_mesh), fitted, refined,
-                                C12, pair, tuple(notes), seconds)
+                                C12, pair, tuple(notes), seconds, frame=frame)
     share = area(pair.partial.mesh)  # FULL has unit area
     if method == "auto" and share >= WHOLE_SHARE:
         result = _whole_check(result, full, raw, partial_mesh, zoomout, cache_dir, say,

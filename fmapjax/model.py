@@ -130,17 +130,22 @@ class Model:
 
         return pair_maps
 
-    def match_partial(self, pair, refine: bool = True, feats=None):
-        """(C12 (r, k), p2p_21, p2p_21 after ZoomOut or None) of a prepared `PartialPair`
-        (`pipeline.match_partial`, with `config.eval`'s ZoomOut and `config.partial`'s
-        ridge); `feats` = (F_full, F_partial) reuses features already computed."""
-        from fmapjax.pipeline import match_partial
+    def match_partial(self, pair, refine: bool = True, feats_full=None):
+        """(C12 (r, k), p2p_21, p2p_21 after ZoomOut or None, `pipeline.PartialFrame` or
+        None) of a prepared `PartialPair` (`pipeline.match_partial`, with `config.eval`'s
+        ZoomOut and `config.partial`'s ridge); with `config.eval.frame_steps`, in the frame
+        of the partial shape's input that `pipeline.search_partial_frame` finds (else the
+        input's own, and None). `feats_full` reuses the full shape's features."""
+        from fmapjax.pipeline import match_partial, search_partial_frame
 
-        f1, f2 = feats if feats is not None else (None, None)
-        f1 = self.features(pair.full) if f1 is None else f1
-        f2 = self.features(pair.partial) if f2 is None else f2
-        return match_partial(f1, f2, pair, self.config.data.k, self.config.eval,
-                             self.config.partial.ridge, refine)
+        f1 = self.features(pair.full) if feats_full is None else feats_full
+        args = (pair, self.config.data.k, self.config.eval, self.config.partial.ridge, refine)
+        if self.config.eval.frame_steps:
+            def features_of(xyz):
+                return self.features(dataclasses.replace(pair.partial, xyz=xyz))
+
+            return search_partial_frame(features_of, f1, *args)
+        return (*match_partial(f1, self.features(pair.partial), *args), None)
 
 
 def is_saved(folder) -> bool:

@@ -173,6 +173,53 @@ def test_loss_is_lower_at_the_true_alignment_than_at_turned_ones(case):
     assert scramble[0] < right[0] and right[1] < scramble[1]
 
 
+def test_the_frame_search_turns_a_partial_input_back_into_its_full_shape_s_frame():
+    # Features that read the frame, as a network on raw xyz does: smooth functions of
+    # position in the full shape's frame. PARTIAL (an unbent copy, triangulated apart, cut)
+    # is handed over turned by 30° about z; the search must find the inverse turn among its
+    # candidates by the refined map's distortion alone, and its map must beat the input's.
+    from fmapjax.config import EvalConfig
+    from fmapjax.frames import rotation_angle
+    from fmapjax.pipeline import match_partial, search_partial_frame
+
+    full = synthetic.limb(1500, 0.0, seed=0)
+    part = synthetic.cut(synthetic.limb(1300, 0.0, seed=1), (0.0, 1.0, 0.0), 0.2)
+    config = DataConfig(k=110)
+    pair = prepare_partial("full", full.mesh, "part", part.mesh, config, 40, rank_k=K)
+    gt = synthetic.ground_truth_p2p(full, part)
+    dist = geodesics.distances(pair.full.mesh, np.unique(gt))
+    index = np.searchsorted(np.unique(gt), gt)
+
+    def error(p2p_21):
+        return float(dist[index, np.asarray(p2p_21)].mean() * 100)
+
+    # PARTIAL is centred on its own centroid: its offset in FULL's frame, from the truth
+    offset = (pair.full.mesh.vertices[gt] - pair.partial.mesh.vertices).mean(0)
+    centres = pair.full.mesh.vertices[np.random.default_rng(0).choice(len(gt), 64)]
+
+    def feats(points):
+        return np.exp(-((points[:, None] - centres[None]) ** 2).sum(-1) / 0.02).astype(np.float32)
+
+    def features_of(xyz):
+        return feats(xyz / np.sqrt(config.net_area) + offset)
+
+    turn = rotation_matrix("z", 30.0)
+    turned = dataclasses.replace(pair, partial=dataclasses.replace(
+        pair.partial, xyz=(pair.partial.xyz @ turn.T).astype(np.float32)))
+    options = EvalConfig(mask="none", zoomout_k=110, frame_steps=(30.0,))
+    C12, p2p, p2p_zo, frame = search_partial_frame(features_of, feats(pair.full.mesh.vertices),
+                                                   turned, K, options, 0.01)
+    assert rotation_angle(frame.rotation @ turn) < 1e-3 and frame.tried == 7
+    assert frame.distortion < frame.distortion_as_given
+    as_given = match_partial(feats(pair.full.mesh.vertices), features_of(turned.partial.xyz),
+                             turned, K, options, 0.01)[2]
+    # measured 2026-12-20: 3.82 in the found frame, 12.26 as given (distortion 0.17, 0.29)
+    assert error(p2p_zo) < 6.0 and error(as_given) > 2 * error(p2p_zo)
+    with pytest.raises(InputError, match="frame_steps"):
+        search_partial_frame(features_of, feats(pair.full.mesh.vertices), turned, K,
+                             dataclasses.replace(options, frame_steps=(float("nan"),)))
+
+
 def test_bad_partial_inputs_are_named(case):
     full, part = case["full"].mesh, case["part"].mesh
     config = DataConfig(k=30)
