@@ -3,6 +3,7 @@ of the seeded split matched into its null shape as stored, then turned about a s
 random axis through its centroid by each angle (FULL left as stored).
 
     python benchmarks/partial_rotated.py [--checkpoint MODEL] [--angles 0 30 90 180] [--per-class 1]
+        [--frame-angles 30 60 90]
 
 Scored as `fmapjax eval` scores a partial model (`evaluate.partial_errors`); the map is the
 one `matching.match_partial` returns (rank-aware ZoomOut on).
@@ -21,6 +22,9 @@ ap = argparse.ArgumentParser()
 ap.add_argument("--checkpoint", default=None, help="default: the shipped partial model")
 ap.add_argument("--angles", type=float, nargs="+", default=[0.0, 30.0, 90.0, 180.0])
 ap.add_argument("--per-class", type=int, default=1)
+ap.add_argument("--frame-angles", type=float, nargs="+", default=None,
+                help="the frame search's turns in degrees (as `fmapjax match --frame-angles`; "
+                     "0: none); default: the model's own")
 args = ap.parse_args()
 warnings.simplefilter("ignore")
 
@@ -30,6 +34,8 @@ from fmapjax.mesh import area, centroid, rotate, rotation_matrix  # noqa: E402
 
 root, cache = common.data_root(), common.cache_dir()
 model = matching.resolve_partial_model(args.checkpoint)
+if args.frame_angles is not None:
+    model = model.with_eval(frame_angles=() if args.frame_angles == [0.0] else tuple(args.frame_angles))
 print(f"benchmarks/partial_rotated.py {' '.join(sys.argv[1:])}; {common.machine()}")
 rng = np.random.default_rng(0)
 rows = {a: [] for a in args.angles}

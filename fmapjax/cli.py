@@ -134,8 +134,6 @@ def _match_jobs(args) -> list[tuple[str, str, Path]]:
 
 
 def _match(args) -> int:
-    import dataclasses
-
     from fmapjax import matching, pretrained
     from fmapjax.errors import InputError
     from fmapjax.evaluate import plot_transfer
@@ -150,6 +148,8 @@ def _match(args) -> int:
         raise InputError("--adapt: the axiomatic method has no network to adapt")
     if args.method == "partial" and not args.partial:
         raise InputError("--method partial: the partial model's map alone, with --partial")
+    if args.frame_angles is not None and not args.partial:
+        raise InputError("--frame-angles: the partial model's frame search, with --partial")
     rotations = [_rotation_arg(text, flag) if text else None for text, flag in
                  ((args.rotation_src, "--rotation-src"), (args.rotation_tgt, "--rotation-tgt"))]
     meshes = {}  # each file read once, the model loaded once, for every pair
@@ -168,12 +168,12 @@ def _match(args) -> int:
             raise InputError(f"--partial takes no {', '.join(bad)}: the partial model reads "
                              "the inputs in its own frame")
         model = matching.resolve_partial_model(args.checkpoint)
-        if args.frame_steps is not None:
-            steps = () if args.frame_steps == [0.0] else tuple(args.frame_steps)
-            model = dataclasses.replace(model, config=dataclasses.replace(
-                model.config, eval=dataclasses.replace(model.config.eval, frame_steps=steps)))
-    elif args.frame_steps is not None:
-        raise InputError("--frame-steps: the partial model's frame search, with --partial")
+        if args.frame_angles is not None:
+            if args.frame_angles != [0.0] and not all(0 < d <= 180 for d in args.frame_angles):
+                raise InputError(f"--frame-angles {args.frame_angles}: angles in (0, 180] "
+                                 "degrees, or 0 alone for none")
+            model = model.with_eval(frame_angles=() if args.frame_angles == [0.0]
+                                    else tuple(args.frame_angles))
     for src, tgt, out in jobs:
         for path in (src, tgt):
             if path not in meshes:
@@ -525,12 +525,12 @@ def build_parser() -> argparse.ArgumentParser:
                         "SRC's units: the partial model (shipped, or --checkpoint) maps every "
                         "vertex of TGT to SRC; inputs in the model's frame (for the shipped "
                         "one, SHREC'16's: docs/RESULTS.md)")
-    m.add_argument("--frame-steps", type=float, nargs="+", default=None, metavar="DEG",
-                   help="with --partial: rounds of the search for the frame of TGT's network "
-                        "input, in degrees (each round tries turns by ±DEG about x, y and z "
-                        "and keeps the least distorted map; fmapjax.pipeline."
-                        "search_partial_frame), e.g. 90 45 22.5 for a TGT in any frame; "
-                        "0: none, TGT as given; default: the model's own (eval.frame_steps)")
+    m.add_argument("--frame-angles", type=float, nargs="+", default=None, metavar="DEG",
+                   help="with --partial: the search for the frame of TGT's network input "
+                        "tries TGT as given and turned by ±DEG about x, y and z for each DEG, "
+                        "and keeps the least distorted map (fmapjax.pipeline."
+                        "search_partial_frame); 0: none, TGT as given; default: the model's "
+                        "own (eval.frame_angles)")
     m.set_defaults(run=_match)
 
     def data_args(q):

@@ -121,9 +121,9 @@ class EvalConfig:
     best weight is far larger: 1000 for the shipped one); ZoomOut from k to `zoomout_k`
     in steps of `zoomout_step`, then `bijective_steps` of `zoomout.bijective` with the map
     solved the other way from the same features (0: none; full shapes only). Partial models
-    only, `frame_steps`: degrees of the rounds of `pipeline.search_partial_frame`, which
-    turns the partial shape's network input to the frame whose refined map is least
-    distorted (empty: the input as it is)."""
+    only, `frame_angles`: degrees of the turns about x, y and z that
+    `pipeline.search_partial_frame` tries on the partial shape's network input, keeping the
+    frame whose refined map is least distorted (empty: the input as it is)."""
 
     points: str = "vertices"
     surface_points: int = 3000
@@ -133,7 +133,7 @@ class EvalConfig:
     zoomout_k: int = 110
     zoomout_step: int = 5
     bijective_steps: int = 0
-    frame_steps: tuple = ()
+    frame_angles: tuple = ()
 
 
 @dataclasses.dataclass(frozen=True)

@@ -392,7 +392,7 @@ class PartialMatchResult:
     shapes at the full shape's scale); full: the full-shape matcher's `MatchResult`, or
     None where it did not run; notes: what was done to the inputs; seconds: time per stage;
     frame: the `pipeline.PartialFrame` of the partial model's map where the model searches
-    one (`eval.frame_steps`), else None.
+    one (`eval.frame_angles`), else None.
     """
 
     p2p_21: np.ndarray

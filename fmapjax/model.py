@@ -50,6 +50,13 @@ class Model:
         rules written for humans (up the longest axis, the toe vote, the agreement check)."""
         return self.frame_reference is None
 
+    def with_eval(self, **settings) -> "Model":
+        """This model with other inference settings (`EvalConfig` fields), e.g.
+        `with_eval(frame_angles=(90, 45))`; the params are shared."""
+        config = dataclasses.replace(self.config,
+                                     eval=dataclasses.replace(self.config.eval, **settings))
+        return dataclasses.replace(self, config=config)
+
     def prepare(self, name: str, mesh: Mesh, alignment: Alignment, cache_dir=None,
                 k: int = 0) -> Shape:
         """`mesh` turned by `alignment`, at unit area, with the `config.k_spectrum`
@@ -133,14 +140,14 @@ class Model:
     def match_partial(self, pair, refine: bool = True, feats_full=None):
         """(C12 (r, k), p2p_21, p2p_21 after ZoomOut or None, `pipeline.PartialFrame` or
         None) of a prepared `PartialPair` (`pipeline.match_partial`, with `config.eval`'s
-        ZoomOut and `config.partial`'s ridge); with `config.eval.frame_steps`, in the frame
+        ZoomOut and `config.partial`'s ridge); with `config.eval.frame_angles`, in the frame
         of the partial shape's input that `pipeline.search_partial_frame` finds (else the
         input's own, and None). `feats_full` reuses the full shape's features."""
         from fmapjax.pipeline import match_partial, search_partial_frame
 
         f1 = self.features(pair.full) if feats_full is None else feats_full
         args = (pair, self.config.data.k, self.config.eval, self.config.partial.ridge, refine)
-        if self.config.eval.frame_steps:
+        if self.config.eval.frame_angles:
             def features_of(xyz):
                 return self.features(dataclasses.replace(pair.partial, xyz=xyz))
 

@@ -303,7 +303,7 @@ class PartialFrame:
     """The outcome of `search_partial_frame`: rotation (3, 3), the turn applied to the
     partial shape's network input (xyz ↦ R xyz about its centroid); distortion: the
     chosen map's `quality.geodesic_distortion` and `distortion_as_given` the unturned
-    input's; tried: how many frames were scored."""
+    input's; tried: how many frames were scored (one map each)."""
 
     rotation: np.ndarray
     distortion: float
@@ -321,43 +321,36 @@ def search_partial_frame(features_of, feats_full, pair: PartialPair, k: int,
                          options: EvalConfig = EvalConfig(), ridge: float = 0.0,
                          refine: bool = True):
     """`match_partial` with the partial shape's network input turned to the frame, among
-    rounds of candidates, whose map is least distorted: (C12, p2p_21, p2p_21 after ZoomOut
-    or None, `PartialFrame`). features_of: xyz (n2, 3) ↦ (n2, d) per-vertex features (the
-    network on the partial shape's input, turned); feats_full (n1, d).
+    candidates, whose map is least distorted: (C12, p2p_21, p2p_21 after ZoomOut or None,
+    `PartialFrame`). features_of: xyz (n2, 3) ↦ (n2, d) per-vertex features (the network on
+    the partial shape's input, turned); feats_full (n1, d).
 
     Why: a network on raw xyz reads the frame, and a partial scan is rarely in the frame of
     its full shape (SHREC'16's are turned from their null shape's by a median 26°), while a
     map read in a wrong frame sends parts of the surface to the wrong parts, which
-    distorts geodesic distances. Each round of `options.frame_steps` (degrees) scores the
-    current turn and the turns by ±step about x, y and z composed with it, and keeps the
-    one whose map (after ZoomOut when `refine`) has the lowest distortion among those that
-    keep orientation (`quality.choose`; ties keep the current turn). No ground truth."""
+    distorts geodesic distances. The candidates: the input as given and its turns by ±a
+    about x, y and z for each angle a of `options.frame_angles` (degrees); kept: the one
+    whose map (after ZoomOut when `refine`) has the lowest geodesic distortion among those
+    that keep orientation (`quality.choose`; a tie keeps the input as given). No ground
+    truth."""
     from fmapjax import quality
     from fmapjax.errors import InputError
     from fmapjax.mesh import rotation_matrix
 
-    steps = tuple(float(s) for s in options.frame_steps)
-    if not steps or not all(np.isfinite(s) and 0 < s <= 180 for s in steps):
-        raise InputError(f"eval.frame_steps={options.frame_steps!r}: give one or more "
+    angles = tuple(float(a) for a in options.frame_angles)
+    if not angles or not all(np.isfinite(a) and 0 < a <= 180 for a in angles):
+        raise InputError(f"eval.frame_angles={options.frame_angles!r}: give one or more "
                          "angles in degrees, each in (0, 180]")
     xyz = np.asarray(pair.partial.xyz, np.float64)
-    tried = {}  # rotation's bytes -> (rotation, maps, score)
-
-    def scored(R):
-        key = np.round(R, 9).tobytes()
-        if key not in tried:
-            feats = features_of((xyz @ R.T).astype(np.float32))
-            maps = match_partial(feats_full, feats, pair, k, options, ridge, refine)
-            p2p = maps[1] if maps[2] is None else maps[2]
-            tried[key] = (R, maps, quality.score(p2p, pair.full.mesh, pair.partial.mesh))
-        return tried[key]
-
-    current = scored(np.eye(3))
-    as_given = current[2].distortion
-    for step in steps:
-        pool = [current] + [scored(rotation_matrix(axis, sign * step) @ current[0])
-                            for axis in "xyz" for sign in (1, -1)]
-        names = {str(i): c[2] for i, c in enumerate(pool)}
-        current = pool[int(quality.choose(names))]
-    R, maps, score = current
-    return (*maps, PartialFrame(R, score.distortion, as_given, len(tried)))
+    pool = {}  # one entry per distinct turn (±180° is one)
+    for R in [np.eye(3)] + [rotation_matrix(axis, sign * a) for a in angles
+                            for axis in "xyz" for sign in (1, -1)]:
+        pool.setdefault(np.round(R, 9).tobytes(), R)
+    tried = []
+    for R in pool.values():
+        maps = match_partial(feats_full, features_of((xyz @ R.T).astype(np.float32)), pair, k,
+                             options, ridge, refine)
+        p2p = maps[1] if maps[2] is None else maps[2]
+        tried.append((R, maps, quality.score(p2p, pair.full.mesh, pair.partial.mesh)))
+    R, maps, score = tried[int(quality.choose({str(i): t[2] for i, t in enumerate(tried)}))]
+    return (*maps, PartialFrame(R, score.distortion, tried[0][2].distortion, len(tried)))

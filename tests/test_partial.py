@@ -206,18 +206,19 @@ def test_the_frame_search_turns_a_partial_input_back_into_its_full_shape_s_frame
     turn = rotation_matrix("z", 30.0)
     turned = dataclasses.replace(pair, partial=dataclasses.replace(
         pair.partial, xyz=(pair.partial.xyz @ turn.T).astype(np.float32)))
-    options = EvalConfig(mask="none", zoomout_k=110, frame_steps=(30.0,))
+    options = EvalConfig(mask="none", zoomout_k=110, frame_angles=(30.0,))
     C12, p2p, p2p_zo, frame = search_partial_frame(features_of, feats(pair.full.mesh.vertices),
                                                    turned, K, options, 0.01)
-    assert rotation_angle(frame.rotation @ turn) < 1e-3 and frame.tried == 7
+    assert rotation_angle(frame.rotation @ turn) < 1e-3
+    assert frame.tried == 7  # as given, and ±30° about x, y and z
     assert frame.distortion < frame.distortion_as_given
     as_given = match_partial(feats(pair.full.mesh.vertices), features_of(turned.partial.xyz),
                              turned, K, options, 0.01)[2]
     # measured 2026-12-20: 3.82 in the found frame, 12.26 as given (distortion 0.17, 0.29)
     assert error(p2p_zo) < 6.0 and error(as_given) > 2 * error(p2p_zo)
-    with pytest.raises(InputError, match="frame_steps"):
+    with pytest.raises(InputError, match="frame_angles"):
         search_partial_frame(features_of, feats(pair.full.mesh.vertices), turned, K,
-                             dataclasses.replace(options, frame_steps=(float("nan"),)))
+                             dataclasses.replace(options, frame_angles=(float("nan"),)))
 
 
 def test_bad_partial_inputs_are_named(case):
@@ -294,6 +295,12 @@ def test_match_cli_partial_file_contract(case, tiny_partial_model, tmp_path, cap
     assert cli.main(["match", str(full_path), str(part_path), "--partial", "--no-align",
                      "--checkpoint", str(tiny_partial_model), "--out", str(out)]) == 2
     assert "--partial takes no --no-align" in capsys.readouterr().err
+    assert cli.main(["match", str(full_path), str(part_path), "--frame-angles", "30", "--out",
+                     str(out)]) == 2
+    assert "--frame-angles: the partial model's frame search" in capsys.readouterr().err
+    assert cli.main(["match", str(full_path), str(part_path), "--partial", "--frame-angles",
+                     "-30", "--checkpoint", str(tiny_partial_model), "--out", str(out)]) == 2
+    assert "--frame-angles [-30.0]: angles in (0, 180]" in capsys.readouterr().err
     # a piece with a zero-area face: the file is named, nothing is written
     bad = tmp_path / "degenerate.off"
     bad.write_text("OFF\n3 1 0\n0 0 0\n1 0 0\n2 0 0\n3 0 1 2\n")
