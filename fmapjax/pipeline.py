@@ -317,6 +317,26 @@ class PartialFrame:
         return rotation_angle(self.rotation)
 
 
+def frame_candidates(angles) -> list[np.ndarray]:
+    """The turns (3, 3) `search_partial_frame` tries: the identity first, then ±a about x,
+    y and z for each angle a (degrees, each in (0, 180]; ±180° counted once)."""
+    from fmapjax.errors import InputError
+    from fmapjax.mesh import rotation_matrix
+
+    try:
+        angles = tuple(float(a) for a in angles)
+    except (TypeError, ValueError):
+        angles = ()
+    if not angles or not all(np.isfinite(a) and 0 < a <= 180 for a in angles):
+        raise InputError(f"eval.frame_angles={angles!r}: give one or more angles in "
+                         "degrees, each in (0, 180]")
+    pool = {}
+    for R in [np.eye(3)] + [rotation_matrix(axis, sign * a) for a in angles
+                            for axis in "xyz" for sign in (1, -1)]:
+        pool.setdefault(np.round(R, 9).tobytes(), R)
+    return list(pool.values())
+
+
 def search_partial_frame(features_of, feats_full, pair: PartialPair, k: int,
                          options: EvalConfig = EvalConfig(), ridge: float = 0.0,
                          refine: bool = True):
@@ -334,20 +354,10 @@ def search_partial_frame(features_of, feats_full, pair: PartialPair, k: int,
     that keep orientation (`quality.choose`; a tie keeps the input as given). No ground
     truth."""
     from fmapjax import quality
-    from fmapjax.errors import InputError
-    from fmapjax.mesh import rotation_matrix
 
-    angles = tuple(float(a) for a in options.frame_angles)
-    if not angles or not all(np.isfinite(a) and 0 < a <= 180 for a in angles):
-        raise InputError(f"eval.frame_angles={options.frame_angles!r}: give one or more "
-                         "angles in degrees, each in (0, 180]")
     xyz = np.asarray(pair.partial.xyz, np.float64)
-    pool = {}  # one entry per distinct turn (±180° is one)
-    for R in [np.eye(3)] + [rotation_matrix(axis, sign * a) for a in angles
-                            for axis in "xyz" for sign in (1, -1)]:
-        pool.setdefault(np.round(R, 9).tobytes(), R)
     tried = []
-    for R in pool.values():
+    for R in frame_candidates(options.frame_angles):
         maps = match_partial(feats_full, features_of((xyz @ R.T).astype(np.float32)), pair, k,
                              options, ridge, refine)
         p2p = maps[1] if maps[2] is None else maps[2]

@@ -180,7 +180,7 @@ def test_the_frame_search_turns_a_partial_input_back_into_its_full_shape_s_frame
     # candidates by the refined map's distortion alone, and its map must beat the input's.
     from fmapjax.config import EvalConfig
     from fmapjax.frames import rotation_angle
-    from fmapjax.pipeline import match_partial, search_partial_frame
+    from fmapjax.pipeline import frame_candidates, match_partial, search_partial_frame
 
     full = synthetic.limb(1500, 0.0, seed=0)
     part = synthetic.cut(synthetic.limb(1300, 0.0, seed=1), (0.0, 1.0, 0.0), 0.2)
@@ -216,6 +216,7 @@ def test_the_frame_search_turns_a_partial_input_back_into_its_full_shape_s_frame
                              turned, K, options, 0.01)[2]
     # measured 2026-12-20: 3.82 in the found frame, 12.26 as given (distortion 0.17, 0.29)
     assert error(p2p_zo) < 6.0 and error(as_given) > 2 * error(p2p_zo)
+    assert len(frame_candidates((90.0, 180.0))) == 10  # ±180° is one turn: 1 + 6 + 3
     with pytest.raises(InputError, match="frame_angles"):
         search_partial_frame(features_of, feats(pair.full.mesh.vertices), turned, K,
                              dataclasses.replace(options, frame_angles=(float("nan"),)))
