@@ -333,7 +333,7 @@ def frame_candidates(angles) -> list[np.ndarray]:
     pool = {}
     for R in [np.eye(3)] + [rotation_matrix(axis, sign * a) for a in angles
                             for axis in "xyz" for sign in (1, -1)]:
-        pool.setdefault(np.round(R, 9).tobytes(), R)
+        pool.setdefault((np.round(R, 9) + 0.0).tobytes(), R)  # + 0.0: no -0.0
     return list(pool.values())
 
 
