@@ -26,9 +26,11 @@ def leaves(tree):
     return [np.array(x) for x in jax.tree_util.tree_leaves(tree)]
 
 
-def mean_loss(model, s1, s2, seeds=(100, 101, 102)):
+def mean_loss(model, s1, s2, seeds=tuple(range(100, 108))):
     """The training loss of `model` on fresh batches of the pair (other seeds than the
-    adaptation's)."""
+    adaptation's). Eight: an untrained network's loss is heavy-tailed across batches, so
+    three let one batch decide (with jax 0.10 / flax 0.12 the mean of three rose 1.8×
+    after the 12 steps below while the mean of eight fell to 0.10×, 2026-12-20)."""
     cfg = model.config
     k, ev = cfg.data.k, cfg.data.evals
     pair = [prepare.truncated(s1, k, ev), prepare.truncated(s2, k, ev)]

@@ -132,7 +132,9 @@ def test_training_with_both_losses_lowers_them(gen_shapes):
     _, _, shapes = gen_shapes
     from fmapjax import config as C
 
-    cfg = C.load(None, TINY + ["loss.unsup_fmnet=100", "loss.supervised=1", "train.lr=1e-3"])
+    # lr 3e-4: at 1e-3 the tiny net's supervised loss spikes on this batch with jax 0.10 /
+    # flax 0.12 (692 -> 5672 after 15 steps; 692 -> 248 at 3e-4, 2026-12-20)
+    cfg = C.load(None, TINY + ["loss.unsup_fmnet=100", "loss.supervised=1", "train.lr=3e-4"])
     tx = train.optimizer(cfg.train)
     state = train.init_state(cfg.net, tx, jax.random.PRNGKey(0), 300)
     step = train.make_train_step(cfg.net, cfg.loss, tx)
