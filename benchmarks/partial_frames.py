@@ -1,7 +1,7 @@
 """The partial model's frame search (`pipeline.search_partial_frame`), candidate by
 candidate: for every SHREC'16 partial shape of a split, the error after rank-aware ZoomOut
 and the geodesic distortion of the map from each turn of PARTIAL's network input
-(`pipeline.frame_candidates`), and what the search keeps (the least distorted) against the
+(`PartialFrame.candidates`), and what the search keeps (the least distorted) against the
 input as given and the best candidate (an oracle that reads the ground truth).
 
     python benchmarks/partial_frames.py [--split val] [--angles 30 60] [--checkpoint MODEL]
@@ -28,23 +28,20 @@ ap.add_argument("--json", default=None, help="write every candidate's figures he
 args = ap.parse_args()
 warnings.simplefilter("ignore")
 
-import dataclasses  # noqa: E402
-
-from fmapjax import evaluate, geodesics, matching, quality  # noqa: E402
+from fmapjax import evaluate, geodesics, matching  # noqa: E402
 from fmapjax.data import datasets, prepare  # noqa: E402
 from fmapjax.frames import rotation_angle  # noqa: E402
 from fmapjax.mesh import area  # noqa: E402
 from fmapjax.pipeline import frame_candidates  # noqa: E402
 
 root, cache = common.data_root(), common.cache_dir()
-model = matching.resolve_partial_model(args.checkpoint).with_eval(frame_angles=())
+model = matching.resolve_partial_model(args.checkpoint).with_eval(frame_angles=tuple(args.angles))
 cfg = model.config
 p = cfg.partial
 pairs = prepare.prepare_shrec16(cfg.inference_data(), p.kinds, args.split, p.seed, p.test_share,
                                 p.val_share, p.rank_cap, root, cache, rank_k=cfg.data.k)
-turns = frame_candidates(args.angles)
 print(f"benchmarks/partial_frames.py {' '.join(sys.argv[1:])}; {common.machine()}; "
-      f"{len(turns)} candidates")
+      f"{len(frame_candidates(args.angles))} candidates")
 print("| partial shape | as given | kept (its turn) | best candidate |\n|---|---|---|---|")
 nulls, rows = {}, []
 for pair in pairs:
@@ -55,16 +52,12 @@ for pair in pairs:
                       np.sqrt(area(null)), model.features(pair.full))
     null, dist, sqrt_area, feats_full = nulls[cls]
     gt = datasets.load_baryc(name, pair.partial.mesh.n_vertices, null, root)
-    cands = []
-    for R in turns:
-        part = dataclasses.replace(pair.partial, xyz=(pair.partial.xyz @ R.T).astype(np.float32))
-        p2p = model.match_partial(dataclasses.replace(pair, partial=part), feats_full=feats_full)[2]
-        e = evaluate.partial_errors(p2p, *gt, null.faces, dist, sqrt_area)
-        s = quality.score(p2p, pair.full.mesh, pair.partial.mesh)
-        cands.append({"degrees": round(rotation_angle(R), 2), "error": float(e.mean()),
-                      "distortion": s.distortion, "orientation": s.orientation})
-    kept = int(quality.choose({str(i): quality.Score(c["orientation"], c["distortion"])
-                               for i, c in enumerate(cands)}))
+    frame = model.match_partial(pair, feats_full=feats_full)[3]
+    cands = [{"degrees": round(rotation_angle(R), 2), "distortion": s.distortion,
+              "orientation": s.orientation,
+              "error": float(evaluate.partial_errors(p2p, *gt, null.faces, dist, sqrt_area).mean())}
+             for R, p2p, s in frame.candidates]
+    kept = frame.kept
     rows.append({"shape": name, "kind": name.split("_")[0], "n_vertices": pair.partial.mesh.n_vertices,
                  "kept": kept, "candidates": cands})
     best = min(c["error"] for c in cands)

@@ -169,11 +169,16 @@ def _match(args) -> int:
                              "the inputs in its own frame")
         model = matching.resolve_partial_model(args.checkpoint)
         if args.frame_angles is not None:
-            if args.frame_angles != [0.0] and not all(0 < d <= 180 for d in args.frame_angles):
-                raise InputError(f"--frame-angles {args.frame_angles}: angles in (0, 180] "
-                                 "degrees, or 0 alone for none")
-            model = model.with_eval(frame_angles=() if args.frame_angles == [0.0]
-                                    else tuple(args.frame_angles))
+            angles = () if args.frame_angles == [0.0] else tuple(args.frame_angles)
+            if angles:
+                from fmapjax.pipeline import frame_candidates
+
+                try:
+                    frame_candidates(angles)
+                except InputError:
+                    raise InputError(f"--frame-angles {args.frame_angles}: angles in (0, 180] "
+                                     "degrees, or 0 alone for none") from None
+            model = model.with_eval(frame_angles=angles)
     for src, tgt, out in jobs:
         for path in (src, tgt):
             if path not in meshes:

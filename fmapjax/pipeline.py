@@ -298,17 +298,32 @@ def match_partial(feats_full, feats_partial, pair: PartialPair, k: int,
     return np.asarray(C12), p2p, p2p_zo
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, eq=False)
 class PartialFrame:
-    """The outcome of `search_partial_frame`: rotation (3, 3), the turn applied to the
-    partial shape's network input (xyz ↦ R xyz about its centroid); distortion: the
-    chosen map's `quality.geodesic_distortion` and `distortion_as_given` the unturned
-    input's; tried: how many frames were scored (one map each)."""
+    """The outcome of `search_partial_frame`. candidates: one entry per frame tried, in
+    `frame_candidates` order, (rotation (3, 3), the turn applied to the partial shape's
+    network input (xyz ↦ R xyz about its centroid); p2p_21 (n2,), the map scored;
+    `quality.Score`); kept: the index of the one kept (0: the input as given)."""
 
-    rotation: np.ndarray
-    distortion: float
-    distortion_as_given: float
-    tried: int
+    candidates: tuple
+    kept: int
+
+    @property
+    def rotation(self) -> np.ndarray:
+        return self.candidates[self.kept][0]
+
+    @property
+    def distortion(self) -> float:
+        """The kept map's `quality.geodesic_distortion`."""
+        return self.candidates[self.kept][2].distortion
+
+    @property
+    def distortion_as_given(self) -> float:
+        return self.candidates[0][2].distortion
+
+    @property
+    def tried(self) -> int:
+        return len(self.candidates)
 
     @property
     def degrees(self) -> float:
@@ -356,11 +371,11 @@ def search_partial_frame(features_of, feats_full, pair: PartialPair, k: int,
     from fmapjax import quality
 
     xyz = np.asarray(pair.partial.xyz, np.float64)
-    tried = []
+    maps, candidates = [], []
     for R in frame_candidates(options.frame_angles):
-        maps = match_partial(feats_full, features_of((xyz @ R.T).astype(np.float32)), pair, k,
-                             options, ridge, refine)
-        p2p = maps[1] if maps[2] is None else maps[2]
-        tried.append((R, maps, quality.score(p2p, pair.full.mesh, pair.partial.mesh)))
-    R, maps, score = tried[int(quality.choose({str(i): t[2] for i, t in enumerate(tried)}))]
-    return (*maps, PartialFrame(R, score.distortion, tried[0][2].distortion, len(tried)))
+        maps.append(match_partial(feats_full, features_of((xyz @ R.T).astype(np.float32)), pair,
+                                  k, options, ridge, refine))
+        p2p = maps[-1][1] if maps[-1][2] is None else maps[-1][2]
+        candidates.append((R, p2p, quality.score(p2p, pair.full.mesh, pair.partial.mesh)))
+    kept = int(quality.choose({str(i): c[2] for i, c in enumerate(candidates)}))
+    return (*maps[kept], PartialFrame(tuple(candidates), kept))
