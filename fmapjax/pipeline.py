@@ -354,7 +354,7 @@ def frame_candidates(angles) -> list[np.ndarray]:
 
 def search_partial_frame(features_of, feats_full, pair: PartialPair, k: int,
                          options: EvalConfig = EvalConfig(), ridge: float = 0.0,
-                         refine: bool = True):
+                         refine: bool = True, turns=None):
     """`match_partial` with the partial shape's network input turned to the frame, among
     candidates, whose map is least distorted: (C12, p2p_21, p2p_21 after ZoomOut or None,
     `PartialFrame`). features_of: xyz (n2, 3) ↦ (n2, d) per-vertex features (the network on
@@ -366,16 +366,17 @@ def search_partial_frame(features_of, feats_full, pair: PartialPair, k: int,
     distorts geodesic distances. The candidates: the input as given and its turns by ±a
     about x, y and z for each angle a of `options.frame_angles` (degrees); kept: the one
     whose map (after ZoomOut when `refine`) has the lowest geodesic distortion among those
-    that keep orientation (`quality.choose`; a tie keeps the input as given). No ground
-    truth."""
+    that keep orientation (`quality.choose`; a tie keeps the first). No ground truth.
+    turns: other candidates, a sequence of rotations (3, 3), the first one the default."""
     from fmapjax import quality
 
     xyz = np.asarray(pair.partial.xyz, np.float64)
+    score = quality.scorer(pair.full.mesh, pair.partial.mesh)
     maps, candidates = [], []
-    for R in frame_candidates(options.frame_angles):
+    for R in frame_candidates(options.frame_angles) if turns is None else turns:
         maps.append(match_partial(feats_full, features_of((xyz @ R.T).astype(np.float32)), pair,
                                   k, options, ridge, refine))
         p2p = maps[-1][1] if maps[-1][2] is None else maps[-1][2]
-        candidates.append((R, p2p, quality.score(p2p, pair.full.mesh, pair.partial.mesh)))
+        candidates.append((R, p2p, score(p2p)))
     kept = int(quality.choose({str(i): c[2] for i, c in enumerate(candidates)}))
     return (*maps[kept], PartialFrame(tuple(candidates), kept))

@@ -66,6 +66,21 @@ def farthest_vertices(mesh: Mesh, count: int, start: int = 0) -> np.ndarray:
     return np.array(idx)
 
 
+def distortion_of(mesh1: Mesh, mesh2: Mesh, samples: int = 100):
+    """`p2p_21 ↦ geodesic_distortion(p2p_21, mesh1, mesh2, samples)`, with mesh2's side (its
+    samples and their geodesics) computed once: for scoring many maps of one pair."""
+    a = farthest_vertices(mesh2, samples)
+    d2 = distances(mesh2, a)[:, a]
+
+    def distortion(p2p_21: np.ndarray) -> float:
+        b = np.asarray(p2p_21, dtype=np.int64)[a]
+        d1 = distances(mesh1, b)[:, b]
+        linked = np.isfinite(d2) & np.isfinite(d1)
+        return float(np.abs(d2 - d1)[linked].mean() / max(d2[linked].mean(), 1e-300))
+
+    return distortion
+
+
 def geodesic_distortion(p2p_21: np.ndarray, mesh1: Mesh, mesh2: Mesh,
                         samples: int = 100) -> float:
     """Mean over pairs of `samples` spread points of mesh2 of |d2(a, b) − d1(p(a), p(b))|,
@@ -73,12 +88,7 @@ def geodesic_distortion(p2p_21: np.ndarray, mesh1: Mesh, mesh2: Mesh,
     poses of a body, more for a map that sends parts of it to other parts. Meshes at the
     same scale (e.g. both unit area); Dijkstra geodesics from the samples only. Pairs in
     different pieces of a mesh (no path: a partial scan split by holes) do not count."""
-    p2p_21 = np.asarray(p2p_21, dtype=np.int64)
-    a = farthest_vertices(mesh2, samples)
-    d2 = distances(mesh2, a)[:, a]
-    d1 = distances(mesh1, p2p_21[a])[:, p2p_21[a]]
-    linked = np.isfinite(d2) & np.isfinite(d1)
-    return float(np.abs(d2 - d1)[linked].mean() / max(d2[linked].mean(), 1e-300))
+    return distortion_of(mesh1, mesh2, samples)(p2p_21)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -93,9 +103,14 @@ class Score:
         return self.orientation >= 0.5
 
 
+def scorer(mesh1: Mesh, mesh2: Mesh, samples: int = 100):
+    """`p2p_21 ↦ score(p2p_21, mesh1, mesh2, samples)`, mesh2's geodesics computed once."""
+    distortion = distortion_of(mesh1, mesh2, samples)
+    return lambda p2p_21: Score(orientation_share(p2p_21, mesh1, mesh2), distortion(p2p_21))
+
+
 def score(p2p_21: np.ndarray, mesh1: Mesh, mesh2: Mesh, samples: int = 100) -> Score:
-    return Score(orientation_share(p2p_21, mesh1, mesh2),
-                 geodesic_distortion(p2p_21, mesh1, mesh2, samples))
+    return scorer(mesh1, mesh2, samples)(p2p_21)
 
 
 def choose(scores: dict[str, Score]) -> str:
