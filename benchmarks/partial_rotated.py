@@ -3,7 +3,7 @@ of the seeded split matched into its null shape as stored, then turned about a s
 random axis through its centroid by each angle (FULL left as stored).
 
     python benchmarks/partial_rotated.py [--checkpoint MODEL] [--angles 0 30 90 180] [--per-class 1]
-        [--frame-angles 30 60 90]
+        [--frame-angles 30 60 90] [--any-frame] [--kinds cuts holes]
 
 Scored as `fmapjax eval` scores a partial model (`evaluate.partial_errors`); the map is the
 one `matching.match_partial` returns (rank-aware ZoomOut on).
@@ -25,6 +25,9 @@ ap.add_argument("--per-class", type=int, default=1)
 ap.add_argument("--frame-angles", type=float, nargs="+", default=None,
                 help="the frame search's turns in degrees (as `fmapjax match --frame-angles`; "
                      "0: none); default: the model's own")
+ap.add_argument("--any-frame", action="store_true",
+                help="as `fmapjax match --any-frame`: the 24 axis turns first (eval.frame_any)")
+ap.add_argument("--kinds", nargs="+", default=["cuts", "holes"], choices=("cuts", "holes"))
 args = ap.parse_args()
 warnings.simplefilter("ignore")
 
@@ -36,6 +39,8 @@ root, cache = common.data_root(), common.cache_dir()
 model = matching.resolve_partial_model(args.checkpoint)
 if args.frame_angles is not None:
     model = model.with_eval(frame_angles=() if args.frame_angles == [0.0] else tuple(args.frame_angles))
+if args.any_frame:
+    model = model.with_eval(frame_any=True)
 print(f"benchmarks/partial_rotated.py {' '.join(sys.argv[1:])}; {common.machine()}")
 rng = np.random.default_rng(0)
 rows = {a: [] for a in args.angles}
@@ -45,11 +50,13 @@ for kind in ("cuts", "holes"):
     test = datasets.shrec16_names(kind, "test", root=root)
     for cls in datasets.SHREC16_CLASSES:
         for name in [n for n in test if datasets.shrec16_class(n) == cls][: args.per_class]:
+            axis = rng.normal(size=3)  # drawn for every pair: --kinds keeps each pair's axis
+            if kind not in args.kinds:
+                continue
             null = datasets.load_shrec16(f"null_{cls}", root)
             dist = geodesics.distance_matrix(null, cache_dir=cache)
             part = datasets.load_shrec16(name, root)
             gt = datasets.load_baryc(name, part.n_vertices, null, root)
-            axis = rng.normal(size=3)
             cells = []
             for angle in args.angles:
                 turned = rotate(part, rotation_matrix(axis / np.linalg.norm(axis), angle),

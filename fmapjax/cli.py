@@ -148,8 +148,10 @@ def _match(args) -> int:
         raise InputError("--adapt: the axiomatic method has no network to adapt")
     if args.method == "partial" and not args.partial:
         raise InputError("--method partial: the partial model's map alone, with --partial")
-    if args.frame_angles is not None and not args.partial:
-        raise InputError("--frame-angles: the partial model's frame search, with --partial")
+    for flag, given in (("--frame-angles", args.frame_angles is not None),
+                        ("--any-frame", args.any_frame)):
+        if given and not args.partial:
+            raise InputError(f"{flag}: the partial model's frame search, with --partial")
     rotations = [_rotation_arg(text, flag) if text else None for text, flag in
                  ((args.rotation_src, "--rotation-src"), (args.rotation_tgt, "--rotation-tgt"))]
     meshes = {}  # each file read once, the model loaded once, for every pair
@@ -179,6 +181,8 @@ def _match(args) -> int:
                     raise InputError(f"--frame-angles {args.frame_angles}: angles in (0, 180] "
                                      "degrees, or 0 alone for none") from None
             model = model.with_eval(frame_angles=angles)
+        if args.any_frame:
+            model = model.with_eval(frame_any=True)
     for src, tgt, out in jobs:
         for path in (src, tgt):
             if path not in meshes:
@@ -536,6 +540,11 @@ def build_parser() -> argparse.ArgumentParser:
                         "and keeps the least distorted map (fmapjax.pipeline."
                         "search_partial_frame); 0: none, TGT as given; default: the model's "
                         "own (eval.frame_angles)")
+    m.add_argument("--any-frame", action="store_true",
+                   help="with --partial, for a TGT in an unknown frame: first try it under "
+                        "the 24 turns that take the axes onto axes, then the --frame-angles "
+                        "turns about the least distorted (eval.frame_any; 36 maps, about 3x "
+                        "the time)")
     m.set_defaults(run=_match)
 
     def data_args(q):

@@ -123,7 +123,9 @@ class EvalConfig:
     solved the other way from the same features (0: none; full shapes only). Partial models
     only, `frame_angles`: degrees of the turns about x, y and z that
     `pipeline.search_partial_frame` tries on the partial shape's network input, keeping the
-    frame whose refined map is least distorted (empty: the input as it is)."""
+    frame whose refined map is least distorted (empty: the input as it is); `frame_any`:
+    before those, the 24 turns that take the axes onto axes (`pipeline.axis_turns`), for an
+    input in an unknown frame, the turns of `frame_angles` then tried about the one kept."""
 
     points: str = "vertices"
     surface_points: int = 3000
@@ -134,6 +136,7 @@ class EvalConfig:
     zoomout_step: int = 5
     bijective_steps: int = 0
     frame_angles: tuple = ()
+    frame_any: bool = False
 
 
 @dataclasses.dataclass(frozen=True)

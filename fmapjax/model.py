@@ -140,14 +140,15 @@ class Model:
     def match_partial(self, pair, refine: bool = True, feats_full=None):
         """(C12 (r, k), p2p_21, p2p_21 after ZoomOut or None, `pipeline.PartialFrame` or
         None) of a prepared `PartialPair` (`pipeline.match_partial`, with `config.eval`'s
-        ZoomOut and `config.partial`'s ridge); with `config.eval.frame_angles`, in the frame
-        of the partial shape's input that `pipeline.search_partial_frame` finds (else the
-        input's own, and None). `feats_full` reuses the full shape's features."""
+        ZoomOut and `config.partial`'s ridge); with `config.eval.frame_angles` or
+        `frame_any`, in the frame of the partial shape's input that
+        `pipeline.search_partial_frame` finds (else the input's own, and None). `feats_full`
+        reuses the full shape's features."""
         from fmapjax.pipeline import match_partial, search_partial_frame
 
         f1 = self.features(pair.full) if feats_full is None else feats_full
         args = (pair, self.config.data.k, self.config.eval, self.config.partial.ridge, refine)
-        if self.config.eval.frame_angles:
+        if self.config.eval.frame_angles or self.config.eval.frame_any:
             def features_of(xyz):
                 return self.features(dataclasses.replace(pair.partial, xyz=xyz))
 

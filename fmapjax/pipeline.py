@@ -300,10 +300,10 @@ def match_partial(feats_full, feats_partial, pair: PartialPair, k: int,
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class PartialFrame:
-    """The outcome of `search_partial_frame`. candidates: one entry per frame tried, in
-    `frame_candidates` order, (rotation (3, 3), the turn applied to the partial shape's
-    network input (xyz ↦ R xyz about its centroid); p2p_21 (n2,), the map scored;
-    `quality.Score`); kept: the index of the one kept (0: the input as given)."""
+    """The outcome of `search_partial_frame`. candidates: one entry per frame tried, in the
+    order tried, the input as given first, (rotation (3, 3), the turn applied to the partial
+    shape's network input (xyz ↦ R xyz about its centroid); p2p_21 (n2,), the map scored;
+    `quality.Score`); kept: the index of the one kept."""
 
     candidates: tuple
     kept: int
@@ -352,9 +352,24 @@ def frame_candidates(angles) -> list[np.ndarray]:
     return list(pool.values())
 
 
+def axis_turns() -> list[np.ndarray]:
+    """The 24 rotations (3, 3) that take the coordinate axes onto axes (the cube's turns),
+    the identity first: every frame of a shape lies within 63° of one of them."""
+    import itertools
+
+    turns = [np.eye(3)]
+    for perm in itertools.permutations(range(3)):
+        for signs in itertools.product((1.0, -1.0), repeat=3):
+            R = np.zeros((3, 3))
+            R[range(3), perm] = signs
+            if np.linalg.det(R) > 0 and not np.array_equal(R, np.eye(3)):
+                turns.append(R)
+    return turns
+
+
 def search_partial_frame(features_of, feats_full, pair: PartialPair, k: int,
                          options: EvalConfig = EvalConfig(), ridge: float = 0.0,
-                         refine: bool = True, turns=None):
+                         refine: bool = True):
     """`match_partial` with the partial shape's network input turned to the frame, among
     candidates, whose map is least distorted: (C12, p2p_21, p2p_21 after ZoomOut or None,
     `PartialFrame`). features_of: xyz (n2, 3) ↦ (n2, d) per-vertex features (the network on
@@ -364,19 +379,35 @@ def search_partial_frame(features_of, feats_full, pair: PartialPair, k: int,
     its full shape (SHREC'16's are turned from their null shape's by a median 26°), while a
     map read in a wrong frame sends parts of the surface to the wrong parts, which
     distorts geodesic distances. The candidates: the input as given and its turns by ±a
-    about x, y and z for each angle a of `options.frame_angles` (degrees); kept: the one
-    whose map (after ZoomOut when `refine`) has the lowest geodesic distortion among those
-    that keep orientation (`quality.choose`; a tie keeps the first). No ground truth.
-    turns: other candidates, a sequence of rotations (3, 3), the first one the default."""
+    about x, y and z for each angle a of `options.frame_angles` (degrees); with
+    `options.frame_any`, first the 24 `axis_turns`, then those turns about the one kept.
+    Kept: the one whose map (after ZoomOut when `refine`) has the lowest geodesic
+    distortion among those that keep orientation (`quality.choose`; a tie keeps the
+    first). No ground truth."""
     from fmapjax import quality
 
     xyz = np.asarray(pair.partial.xyz, np.float64)
     score = quality.scorer(pair.full.mesh, pair.partial.mesh)
     maps, candidates = [], []
-    for R in frame_candidates(options.frame_angles) if turns is None else turns:
-        maps.append(match_partial(feats_full, features_of((xyz @ R.T).astype(np.float32)), pair,
-                                  k, options, ridge, refine))
-        p2p = maps[-1][1] if maps[-1][2] is None else maps[-1][2]
-        candidates.append((R, p2p, score(p2p)))
-    kept = int(quality.choose({str(i): c[2] for i, c in enumerate(candidates)}))
+
+    def best_of(rotations, also=()) -> int:
+        """Each turn's map scored; the index of the best of them and of `also`, earlier
+        candidates (named first: a tie keeps them)."""
+        first = len(candidates)
+        for R in rotations:
+            maps.append(match_partial(feats_full, features_of((xyz @ R.T).astype(np.float32)),
+                                      pair, k, options, ridge, refine))
+            p2p = maps[-1][1] if maps[-1][2] is None else maps[-1][2]
+            candidates.append((R, p2p, score(p2p)))
+        pool = (*also, *range(first, len(candidates)))
+        return int(quality.choose({str(i): candidates[i][2] for i in pool}))
+
+    if options.frame_any:
+        kept = best_of(axis_turns())
+        if options.frame_angles:
+            around = candidates[kept][0]
+            kept = best_of([L @ around for L in frame_candidates(options.frame_angles)[1:]],
+                           also=(kept,))
+    else:
+        kept = best_of(frame_candidates(options.frame_angles))
     return (*maps[kept], PartialFrame(tuple(candidates), kept))

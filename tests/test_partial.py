@@ -173,15 +173,11 @@ def test_loss_is_lower_at_the_true_alignment_than_at_turned_ones(case):
     assert scramble[0] < right[0] and right[1] < scramble[1]
 
 
-def test_the_frame_search_turns_a_partial_input_back_into_its_full_shape_s_frame():
-    # Features that read the frame, as a network on raw xyz does: smooth functions of
-    # position in the full shape's frame. PARTIAL (an unbent copy, triangulated apart, cut)
-    # is handed over turned by 30° about z; the search must find the inverse turn among its
-    # candidates by the refined map's distortion alone, and its map must beat the input's.
-    from fmapjax.config import EvalConfig
-    from fmapjax.frames import rotation_angle
-    from fmapjax.pipeline import frame_candidates, match_partial, search_partial_frame
-
+def _frame_case(turn):
+    """A full shape and a cut of an unbent copy (triangulated apart), PARTIAL's input turned
+    by `turn`, and features that read the frame, as a network on raw xyz does: smooth
+    functions of position in the full shape's frame. Returns (turned pair, features_of,
+    the full shape's features, error of a map p2p_21 x100)."""
     full = synthetic.limb(1500, 0.0, seed=0)
     part = synthetic.cut(synthetic.limb(1300, 0.0, seed=1), (0.0, 1.0, 0.0), 0.2)
     config = DataConfig(k=110)
@@ -203,23 +199,60 @@ def test_the_frame_search_turns_a_partial_input_back_into_its_full_shape_s_frame
     def features_of(xyz):
         return feats(xyz / np.sqrt(config.net_area) + offset)
 
-    turn = rotation_matrix("z", 30.0)
     turned = dataclasses.replace(pair, partial=dataclasses.replace(
         pair.partial, xyz=(pair.partial.xyz @ turn.T).astype(np.float32)))
+    return turned, features_of, feats(pair.full.mesh.vertices), error
+
+
+def test_the_frame_search_turns_a_partial_input_back_into_its_full_shape_s_frame():
+    # PARTIAL is handed over turned by 30° about z; the search must find the inverse turn
+    # among its candidates by the refined map's distortion alone, and its map must beat the
+    # input's.
+    from fmapjax.config import EvalConfig
+    from fmapjax.frames import rotation_angle
+    from fmapjax.pipeline import frame_candidates, match_partial, search_partial_frame
+
+    turn = rotation_matrix("z", 30.0)
+    turned, features_of, feats_full, error = _frame_case(turn)
     options = EvalConfig(mask="none", zoomout_k=110, frame_angles=(30.0,))
-    C12, p2p, p2p_zo, frame = search_partial_frame(features_of, feats(pair.full.mesh.vertices),
-                                                   turned, K, options, 0.01)
+    C12, p2p, p2p_zo, frame = search_partial_frame(features_of, feats_full, turned, K, options,
+                                                   0.01)
     assert rotation_angle(frame.rotation @ turn) < 1e-3
     assert frame.tried == 7  # as given, and ±30° about x, y and z
     assert frame.distortion < frame.distortion_as_given
-    as_given = match_partial(feats(pair.full.mesh.vertices), features_of(turned.partial.xyz),
-                             turned, K, options, 0.01)[2]
+    as_given = match_partial(feats_full, features_of(turned.partial.xyz), turned, K, options,
+                             0.01)[2]
     # measured 2026-12-20: 3.82 in the found frame, 12.26 as given (distortion 0.17, 0.29)
     assert error(p2p_zo) < 6.0 and error(as_given) > 2 * error(p2p_zo)
     assert len(frame_candidates((90.0, 180.0))) == 10  # ±180° is one turn: 1 + 6 + 3
     with pytest.raises(InputError, match="frame_angles"):
-        search_partial_frame(features_of, feats(pair.full.mesh.vertices), turned, K,
+        search_partial_frame(features_of, feats_full, turned, K,
                              dataclasses.replace(options, frame_angles=(float("nan"),)))
+
+
+def test_the_search_in_any_frame_finds_a_quarter_turn():
+    # PARTIAL turned by 90° about z: beyond the ±30° turns about the input; among the 24
+    # axis turns, whose search then tries ±30° about the one it keeps (and keeps it unless
+    # one of those is less distorted), is the inverse.
+    from fmapjax.config import EvalConfig
+    from fmapjax.frames import rotation_angle
+    from fmapjax.pipeline import axis_turns, search_partial_frame
+
+    turns = axis_turns()
+    assert len(turns) == 24 and np.array_equal(turns[0], np.eye(3))
+    assert all(np.allclose(R @ R.T, np.eye(3)) and np.isclose(np.linalg.det(R), 1) for R in turns)
+    assert len({R.tobytes() for R in turns}) == 24
+    turn = rotation_matrix("z", 90.0)
+    turned, features_of, feats_full, error = _frame_case(turn)
+    options = EvalConfig(mask="none", zoomout_k=110, frame_angles=(30.0,), frame_any=True)
+    p2p_zo, frame = search_partial_frame(features_of, feats_full, turned, K, options, 0.01)[2:]
+    assert frame.tried == 24 + 6
+    assert rotation_angle(frame.rotation @ turn) < 1e-3
+    near = search_partial_frame(features_of, feats_full, turned, K,
+                                dataclasses.replace(options, frame_any=False), 0.01)[2]
+    # measured 2026-12-21: 3.82 found (distortion 0.17); the search about the input kept
+    # its 30° turn, 20.81 (0.29)
+    assert error(p2p_zo) < 6.0 and error(near) > 2 * error(p2p_zo), (error(p2p_zo), error(near))
 
 
 def test_bad_partial_inputs_are_named(case):
@@ -302,6 +335,14 @@ def test_match_cli_partial_file_contract(case, tiny_partial_model, tmp_path, cap
     assert cli.main(["match", str(full_path), str(part_path), "--partial", "--frame-angles",
                      "-30", "--checkpoint", str(tiny_partial_model), "--out", str(out)]) == 2
     assert "--frame-angles [-30.0]: angles in (0, 180]" in capsys.readouterr().err
+    assert cli.main(["match", str(full_path), str(part_path), "--any-frame", "--out",
+                     str(out)]) == 2
+    assert "--any-frame: the partial model's frame search" in capsys.readouterr().err
+    # the search in any frame: the 24 axis turns, then ±30° about x, y and z about the kept
+    assert cli.main(["match", str(full_path), str(part_path), "--partial", "--any-frame",
+                     "--frame-angles", "30", "--checkpoint", str(tiny_partial_model), "--out",
+                     str(out)]) == 0
+    assert "(of 30 frames" in capsys.readouterr().out
     # a piece with a zero-area face: the file is named, nothing is written
     bad = tmp_path / "degenerate.off"
     bad.write_text("OFF\n3 1 0\n0 0 0\n1 0 0\n2 0 0\n3 0 1 2\n")
