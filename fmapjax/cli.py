@@ -543,8 +543,8 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--any-frame", action="store_true",
                    help="with --partial, for a TGT in an unknown frame: first try it under "
                         "the 24 turns that take the axes onto axes, then the --frame-angles "
-                        "turns about the least distorted (eval.frame_any; 36 maps, about 3x "
-                        "the time)")
+                        "turns about the least distorted (eval.frame_any; 36 maps, about twice "
+                        "the default search's time)")
     m.set_defaults(run=_match)
 
     def data_args(q):
