@@ -243,8 +243,9 @@ def test_agreement_check_turns_a_twisted_scape_pose_and_keeps_a_right_one(data_r
 # slanted resolvent solve): 3.66 and 0.85 after ZoomOut; with the frame search (2026-12-20,
 # both kept a 30° turn): 3.10 and 0.82. The best-scoring wolf cut and hole
 # (the smallest null shape, so quick), chosen so that a broken path shows; the test split's
-# means (22.4 cuts, 13.8 holes; 18.9 and 9.3 with the frame search) are in docs/RESULTS.md. (With the solve of 2026-12-17,
-# `cuts_wolf_shape_11` was the best cut, 5.80; it scores 12.60 now.)
+# means (22.4 cuts, 13.8 holes; 18.9 and 9.3 with the frame search) are in
+# docs/RESULTS.md. (With the solve of 2026-12-17, `cuts_wolf_shape_11` was the best cut,
+# 5.80; it scores 12.60 now.)
 PARTIAL_BOUNDS = {"cuts_wolf_shape_6": 8.0, "holes_wolf_shape_3": 3.0}
 
 
