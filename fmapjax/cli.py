@@ -156,9 +156,12 @@ def _match(args) -> int:
                  ((args.rotation_src, "--rotation-src"), (args.rotation_tgt, "--rotation-tgt"))]
     meshes = {}  # each file read once, the model loaded once, for every pair
     model = None
+    if args.checkpoint and len(args.checkpoint) > 1 and not args.partial:
+        raise InputError(f"--checkpoint {' '.join(args.checkpoint)}: one model, except with "
+                         "--partial (several partial models, the best map kept)")
     if not args.partial and args.method != "axiomatic" and (args.checkpoint or
                                                              pretrained.available()):
-        model = matching.resolve_model(args.checkpoint)
+        model = matching.resolve_model(args.checkpoint and args.checkpoint[0])
     if args.partial:
         bad = [flag for flag, given in (("--method", args.method not in
                                          matching.PARTIAL_METHODS),
@@ -169,7 +172,7 @@ def _match(args) -> int:
         if bad:
             raise InputError(f"--partial takes no {', '.join(bad)}: the partial model reads "
                              "the inputs in its own frame")
-        model = matching.resolve_partial_model(args.checkpoint)
+        models = matching.resolve_partial_models(args.checkpoint)
         if args.frame_angles is not None:
             angles = () if args.frame_angles == [0.0] else tuple(args.frame_angles)
             if angles:
@@ -180,9 +183,10 @@ def _match(args) -> int:
                 except InputError:
                     raise InputError(f"--frame-angles {args.frame_angles}: angles in (0, 180] "
                                      "degrees, or 0 alone for none") from None
-            model = model.with_eval(frame_angles=angles)
+            models = tuple(m.with_eval(frame_angles=angles) for m in models)
         if args.any_frame:
-            model = model.with_eval(frame_any=True)
+            models = tuple(m.with_eval(frame_any=True) for m in models)
+        model = models
     for src, tgt, out in jobs:
         for path in (src, tgt):
             if path not in meshes:
@@ -190,8 +194,8 @@ def _match(args) -> int:
         if args.partial:
             result = matching.match_partial(meshes[src], meshes[tgt], model, args.zoomout,
                                             _cache(args), log=print, method=args.method)
-            method = (f"partial, rank {result.pair.rank}" if result.method == "partial"
-                      else result.method)
+            method = (f"partial, rank {result.pair.rank}, {result.member}"
+                      if result.method == "partial" else result.method)
         else:
             result = matching.match(meshes[src], meshes[tgt], args.method, model,
                                     align_inputs=not args.no_align, rotation_src=rotations[0],
@@ -330,23 +334,28 @@ def _eval(args) -> int:
     from fmapjax import evaluate, model as M
     from fmapjax.errors import InputError
 
-    if args.out is None and M.is_saved(args.checkpoint):
-        raise InputError(f"{args.checkpoint}: a saved model folder; give --out for the results")
-    model = M.load(args.checkpoint, args.step)
+    first = args.checkpoint[0]
+    if args.out is None and M.is_saved(first):
+        raise InputError(f"{first}: a saved model folder; give --out for the results")
+    models = [M.load(c, args.step) for c in args.checkpoint]
     if args.set:  # e.g. --set eval.alpha=3: inference settings other than the model's own
         from fmapjax import config as C
 
-        model = dataclasses.replace(model, config=C.from_dict(
-            C.apply_overrides(C.to_dict(model.config), args.set), "--set"))
+        models = [dataclasses.replace(m, config=C.from_dict(
+            C.apply_overrides(C.to_dict(m.config), args.set), "--set")) for m in models]
+    model = models[0]
     cfg = model.config
     dataset = args.dataset or cfg.data.dataset
-    out = _writable_folder(Path(args.out or Path(args.checkpoint) / f"eval_{dataset}"), "--out")
+    out = _writable_folder(Path(args.out or Path(first) / f"eval_{dataset}"), "--out")
     if args.adapt < 0:
         raise InputError(f"--adapt {args.adapt}: give a number of steps >= 0")
+    if len(models) > 1 and any(m.config.task != "partial" for m in models):
+        raise InputError(f"{' '.join(args.checkpoint)}: several models only for partial ones "
+                         "(pooled as `fmapjax match --partial` pools them)")
     if cfg.task == "partial":
         if args.adapt:
             raise InputError("--adapt: not available for a partial model")
-        return _eval_partial(args, model, out)
+        return _eval_partial(args, models, out)
     cache = _cache(args)
     test = evaluate.test_pairs(dataclasses.replace(cfg.inference_data(), dataset=dataset),
                                args.split, args.pairs, args.seed, args.data_root, cache,
@@ -371,7 +380,7 @@ def _eval(args) -> int:
             return r.p2p_21_fitted, r.p2p_21_refined, extra
     rows, before, after = evaluate.pair_errors(test, pair_maps, _progress_named)
     label = f"{cfg.data.dataset}→{dataset}" + (" (fmapjax match)" if args.path == "match" else "")
-    report = evaluate.write_report(out, label, {"checkpoint": str(args.checkpoint),
+    report = evaluate.write_report(out, label, {"checkpoint": str(first),
                                                 "dataset": dataset, "split": args.split,
                                                 "path": args.path, "adapt": args.adapt},
                                    rows, before, after)
@@ -381,20 +390,23 @@ def _eval(args) -> int:
     return 0
 
 
-def _eval_partial(args, model, out: Path) -> int:
-    """`fmapjax eval` of a partial model: every SHREC'16 partial shape of the split into its
-    class's null shape, scored per vertex (`evaluate.partial_errors`)."""
+def _eval_partial(args, models, out: Path) -> int:
+    """`fmapjax eval` of partial models: every SHREC'16 partial shape of the split into its
+    class's null shape, scored per vertex (`evaluate.partial_errors`); several models are
+    pooled (`matching.pooled_partial`), each pair's kept model in its row."""
     import dataclasses
     import json
 
     import numpy as np
     from tqdm import tqdm
 
-    from fmapjax import evaluate, geodesics
+    from fmapjax import evaluate, geodesics, matching
     from fmapjax.data import datasets
     from fmapjax.mesh import area
 
-    cfg = model.config
+    models = matching.resolve_partial_models(list(models))
+    names = matching.member_names(models)
+    cfg = models[0].config
     infer = dataclasses.replace(cfg, data=cfg.inference_data())
     pairs = _partial_pairs(infer, args.split, args, rank_k=cfg.data.k)
     cache = _cache(args)
@@ -406,9 +418,10 @@ def _eval_partial(args, model, out: Path) -> int:
             null = datasets.load_shrec16(f"null_{cls}", args.data_root)
             nulls[cls] = (null, geodesics.distance_matrix(null, cache_dir=cache),
                           np.sqrt(area(null)))
-            feats[cls] = model.features(pair.full)
+            feats[cls] = [m.features(pair.full) for m in models]
         null, dist, sqrt_area = nulls[cls]
-        _, p2p, p2p_zo, frame = model.match_partial(pair, feats_full=feats[cls])
+        kept, maps, scores = matching.pooled_partial(models, pair, feats_full=feats[cls])
+        _, p2p, p2p_zo, frame = maps[kept]
         gt = datasets.load_baryc(name, pair.partial.mesh.n_vertices, null, args.data_root)
         e0, e1 = (evaluate.partial_errors(m, *gt, null.faces, dist, sqrt_area) for m in (p2p, p2p_zo))
         kind = name.split("_")[0]
@@ -417,7 +430,10 @@ def _eval_partial(args, model, out: Path) -> int:
         rows.append({"shape": name, "kind": kind, "rank": pair.rank,
                      "n_vertices": int(len(p2p)), "error": float(e0.mean()),
                      "error_zoomout": float(e1.mean()),
-                     "frame_degrees": None if frame is None else round(frame.degrees, 2)})
+                     "frame_degrees": None if frame is None else round(frame.degrees, 2),
+                     **({"model": names[kept],
+                         "scores": {n: dataclasses.asdict(v) for n, v in scores.items()}}
+                        if scores else {})})
     summary = {}
     for kind, (before, after) in errors.items():
         if before:
@@ -426,7 +442,7 @@ def _eval_partial(args, model, out: Path) -> int:
                              "mean_vertices_zoomout": float(np.concatenate(after).mean()),
                              "mean_pairs": float(np.mean([e.mean() for e in before])),
                              "mean_pairs_zoomout": float(np.mean([e.mean() for e in after]))}
-    (out / "errors.json").write_text(json.dumps({"checkpoint": str(args.checkpoint),
+    (out / "errors.json").write_text(json.dumps({"checkpoint": " ".join(args.checkpoint),
                                                  "step": args.step, "split": args.split,
                                                  "summary": summary, "pairs": rows}, indent=1))
     lines = ["| SHREC'16 | pairs | fmapjax | + ZoomOut | per-pair mean | + ZoomOut |",
@@ -511,12 +527,14 @@ def build_parser() -> argparse.ArgumentParser:
                         "both the learned and the axiomatic map, keeping the better by an "
                         "intrinsic score (orientation kept, geodesic distortion; "
                         "fmapjax.quality); without one, axiomatic. With --partial: partial "
-                        "(the default), the partial model's map; auto also runs the "
+                        "(the default), the partial models' map; auto also runs the "
                         "full-shape matcher when TGT has at least half of SRC's area and "
                         "keeps the better map by the same score")
-    m.add_argument("--checkpoint", default=None,
+    m.add_argument("--checkpoint", nargs="+", default=None, metavar="MODEL",
                    help="a run folder, a saved model folder or a shipped model's name (default: "
-                        "the shipped human model; animals: smal_cpu)")
+                        "the shipped human model; animals: smal_cpu). With --partial, one or "
+                        "more partial models (default: the two shipped ones): each searches "
+                        "TGT's frame and the least distorted map is kept")
     m.add_argument("--zoomout", action=argparse.BooleanOptionalAction, default=True,
                    help="refine with ZoomOut (default on)")
     m.add_argument("--no-align", action="store_true",
@@ -531,9 +549,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "none; the model itself is never changed)")
     m.add_argument("--partial", action="store_true",
                    help="TGT is a part of SRC's surface (a cut, holes, a missing limb), in "
-                        "SRC's units: the partial model (shipped, or --checkpoint) maps every "
-                        "vertex of TGT to SRC; inputs in the model's frame (for the shipped "
-                        "one, SHREC'16's: docs/RESULTS.md)")
+                        "SRC's units: the partial models (the two shipped, or --checkpoint) map "
+                        "every vertex of TGT to SRC, the least distorted map kept; inputs in "
+                        "the models' frame (for the shipped ones, SHREC'16's: docs/RESULTS.md)")
     m.add_argument("--frame-angles", type=float, nargs="+", default=None, metavar="DEG",
                    help="with --partial: the search for the frame of TGT's network input "
                         "tries TGT as given and turned by ±DEG about x, y and z for each DEG, "
@@ -600,8 +618,10 @@ def build_parser() -> argparse.ArgumentParser:
     g.set_defaults(run=_grid)
 
     e = sub.add_parser("eval", help="geodesic errors of a trained model on every test pair")
-    e.add_argument("checkpoint", help="a run folder (runs/NAME) or a saved model folder "
-                                      "(fmapjax/pretrained/faust_cpu)")
+    e.add_argument("checkpoint", nargs="+",
+                   help="a run folder (runs/NAME) or a saved model folder "
+                        "(fmapjax/pretrained/faust_cpu); several partial models are pooled "
+                        "as `fmapjax match --partial` pools them")
     e.add_argument("--dataset", default=None, help="default: the training dataset")
     e.add_argument("--split", default="test")
     e.add_argument("--out", default=None, help="default CHECKPOINT/eval_DATASET")

@@ -24,7 +24,7 @@ from fmapjax.data.prepare import Shape
 from fmapjax.errors import InputError
 from fmapjax.frames import HALF_TURN, IDENTITY, Alignment
 from fmapjax.mesh import Mesh, area, one_piece, pieces_above, read_mesh
-from fmapjax.model import SHIPPED_PARTIAL, Model
+from fmapjax.model import SHIPPED_PARTIAL, Model, is_saved
 from fmapjax.model import load as load_model
 from fmapjax.pipeline import AxiomaticConfig, match_axiomatic
 
@@ -392,7 +392,9 @@ class PartialMatchResult:
     shapes at the full shape's scale); full: the full-shape matcher's `MatchResult`, or
     None where it did not run; notes: what was done to the inputs; seconds: time per stage;
     frame: the `pipeline.PartialFrame` of the partial model's map where the model searches
-    one (`eval.frame_angles`), else None.
+    one (`eval.frame_angles`), else None. member: the name of the partial model whose map
+    was kept (`member_names`); member_scores: {name: `quality.Score`} of each partial
+    model's map where several were pooled (`pooled_partial`), else empty.
     """
 
     p2p_21: np.ndarray
@@ -406,6 +408,8 @@ class PartialMatchResult:
     scores: dict = dataclasses.field(default_factory=dict)
     full: MatchResult | None = None
     frame: object = None
+    member: str = ""
+    member_scores: dict = dataclasses.field(default_factory=dict)
 
     @property
     def mesh_src(self) -> Mesh:
@@ -418,12 +422,18 @@ class PartialMatchResult:
         return self.pair.partial.mesh if self.method == "partial" else self.full.mesh_tgt
 
 
+# The default partial matcher: the shipped partial model and its fine-tune through the
+# solve, each searching PARTIAL's frame; the least distorted of their maps is kept
+# (`pooled_partial`). On SHREC'16's val split the pair beat the shipped model alone on
+# both kinds (cuts 12.06 -> 11.03, holes 8.45 -> 7.56) and the fine-tune alone on holes
+# (10.50), where each alone wins one kind (docs/RESULTS.md, "Two partial models").
+SHIPPED_PARTIALS = (SHIPPED_PARTIAL, SHIPPED_PARTIAL.parent / "shrec16_partial_ft")
+
+
 def resolve_partial_model(model) -> Model:
     """A partial model (config.task 'partial'): a `Model`, a run or saved-model folder, or
     None (the shipped one, `fmapjax/pretrained/shrec16_partial`)."""
     if model is None:
-        from fmapjax.model import is_saved
-
         if not is_saved(SHIPPED_PARTIAL):
             raise InputError(f"{SHIPPED_PARTIAL}: no partial model is installed; pass one "
                              "(--checkpoint RUN_OR_MODEL_FOLDER)")
@@ -435,6 +445,61 @@ def resolve_partial_model(model) -> Model:
     return model
 
 
+def resolve_partial_models(models) -> tuple[Model, ...]:
+    """The partial models `match_partial` pools: None, the shipped ones (`SHIPPED_PARTIALS`);
+    a list or tuple, each (`resolve_partial_model`); anything else, that one alone. They
+    must read the inputs alike (the same data settings, rank cap and k), since they
+    share one prepared pair."""
+    if models is None:
+        for folder in SHIPPED_PARTIALS:
+            if not is_saved(folder):
+                raise InputError(f"{folder}: a shipped partial model is not installed; pass "
+                                 "one (--checkpoint RUN_OR_MODEL_FOLDER)")
+        models = SHIPPED_PARTIALS
+    if not isinstance(models, (list, tuple)):
+        models = (models,)
+    if not models:
+        raise InputError("no partial model given")
+    out = tuple(resolve_partial_model(m) for m in models)
+    reads = [(m.config.inference_data(), m.config.partial.rank_cap, m.config.data.k) for m in out]
+    for m, r in zip(out[1:], reads[1:]):
+        if r != reads[0]:
+            raise InputError(f"{m.label}: reads partial inputs unlike {out[0].label} (data "
+                             "settings, rank cap or k differ), so they cannot share a pair")
+    return out
+
+
+def member_names(models) -> list[str]:
+    """One name per model for messages and reports: its config's name, numbered where two
+    share one."""
+    names = [m.config.name or "model" for m in models]
+    return [f"{n}#{i}" if names.count(n) > 1 else n for i, n in enumerate(names)]
+
+
+def pooled_partial(models, pair, refine: bool = True, feats_full=None):
+    """Each partial model's map of a prepared `PartialPair` (`Model.match_partial`, its own
+    frame search), and the one kept: (kept index, [(C12 (r, k), p2p_21, p2p_21 after
+    ZoomOut or None, `PartialFrame` or None)] one per model, {name: `quality.Score`} of
+    each model's map, refined where ZoomOut ran (`member_names`; empty for one model)).
+    feats_full: one full-shape feature array per model, or None.
+
+    Kept: `quality.choose`, the lowest geodesic distortion among the maps that keep
+    orientation (a tie keeps the first), which needs no ground truth. Why pool: models
+    tuned apart fail on different inputs; on SHREC'16 the fine-tune through the solve is
+    better on cuts and worse on holes than the model it started from, and each wrong map
+    mostly distorts more than the other model's right one (docs/RESULTS.md)."""
+    feats_full = feats_full or [None] * len(models)
+    maps = [m.match_partial(pair, refine, f) for m, f in zip(models, feats_full)]
+    if len(models) == 1:
+        return 0, maps, {}
+    score = quality.scorer(pair.full.mesh, pair.partial.mesh)
+    scores = {}
+    for name, (_, fitted, refined, frame) in zip(member_names(models), maps):
+        scores[name] = (frame.candidates[frame.kept][2] if frame is not None
+                        else score(fitted if refined is None else refined))
+    return list(scores).index(quality.choose(scores)), maps, scores
+
+
 def match_partial(full, part, model=None, zoomout: bool = True, cache_dir=None,
                   log=None, method: str = "partial", full_model=None) -> PartialMatchResult:
     """Match the partial shape `part` into the full shape `full` (`Mesh`es or mesh file
@@ -444,7 +509,9 @@ def match_partial(full, part, model=None, zoomout: bool = True, cache_dir=None,
     area. `InputError` names the input when nothing is left of PARTIAL, when it has more
     area than FULL, or when its rank is 0.
 
-    method: 'partial' (default), the partial model's map alone; 'auto', the same, and where
+    model: a partial `Model` or folder, a list of them (each matched, the least distorted
+    map kept: `pooled_partial`), or None (the shipped ones, `SHIPPED_PARTIALS`). method:
+    'partial' (default), the partial models' map alone; 'auto', the same, and where
     PARTIAL has at least `WHOLE_SHARE` of FULL's area also the full-shape matcher's
     (`match`, with `full_model`: None, the shipped one), the map kept by `quality.choose`
     (orientation, then geodesic distortion), which needs no ground truth."""
@@ -453,7 +520,7 @@ def match_partial(full, part, model=None, zoomout: bool = True, cache_dir=None,
     if method not in PARTIAL_METHODS:
         raise InputError(f"method={method!r}: use one of {', '.join(PARTIAL_METHODS)}")
     say = log or (lambda line: None)
-    model = resolve_partial_model(model)
+    models = resolve_partial_models(model)
     t0 = time.perf_counter()
     full, note_full = in_one_piece(full, "FULL", "the map lands on it only")
     raw = _as_mesh(part, "PARTIAL")
@@ -468,22 +535,30 @@ def match_partial(full, part, model=None, zoomout: bool = True, cache_dir=None,
                      "the match of their nearest kept vertex")
     for n in notes:
         say("  " + n)
-    cfg = model.config
+    cfg = models[0].config
     pair = prepare_partial(full.name, full, raw.name, partial_mesh, cfg.inference_data(),
                            cfg.partial.rank_cap, cache_dir=cache_dir, rank_k=cfg.data.k)
     seconds = {"prepare": time.perf_counter() - t0}
     t1 = time.perf_counter()
-    C12, fitted, refined, frame = model.match_partial(pair, refine=zoomout)
+    kept, maps, member_scores = pooled_partial(models, pair, zoomout)
     seconds["match"] = time.perf_counter() - t1
     say(f"  rank r = {pair.rank} of k = {cfg.data.k} (PARTIAL has "
         f"{area(pair.partial.mesh):.0%} of FULL's area)")
-    if frame is not None:
-        say(f"  PARTIAL's network input turned by {frame.degrees:.0f}° (of {frame.tried} "
-            f"frames, the least distorted map: {frame.distortion:.3f}, as given "
-            f"{frame.distortion_as_given:.3f})")
+    names = member_names(models)
+    for name, (_, _, _, frame) in zip(names, maps):
+        if frame is not None:
+            say(f"  {name}: PARTIAL's network input turned by {frame.degrees:.0f}° (of "
+                f"{frame.tried} frames, the least distorted map: {frame.distortion:.3f}, as "
+                f"given {frame.distortion_as_given:.3f})")
+    if member_scores:
+        say("  " + "; ".join(f"{n}: orientation {v.orientation:.2f}, distortion "
+                             f"{v.distortion:.3f}" for n, v in member_scores.items())
+            + f": {names[kept]} kept")
+    C12, fitted, refined, frame = maps[kept]
     best = fitted if refined is None else refined
     result = PartialMatchResult(to_file_indices(best, full, partial_mesh), fitted, refined,
-                                C12, pair, tuple(notes), seconds, frame=frame)
+                                C12, pair, tuple(notes), seconds, frame=frame,
+                                member=names[kept], member_scores=member_scores)
     share = area(pair.partial.mesh)  # FULL has unit area
     if method == "auto" and share >= WHOLE_SHARE:
         result = _whole_check(result, full, raw, partial_mesh, zoomout, cache_dir, say,

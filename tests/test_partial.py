@@ -3,6 +3,7 @@
 part cut away from a bent copy of it, triangulated independently."""
 
 import dataclasses
+from types import SimpleNamespace
 
 import jax.numpy as jnp
 import numpy as np
@@ -255,6 +256,51 @@ def test_the_search_in_any_frame_finds_a_quarter_turn():
     assert error(p2p_zo) < 6.0 and error(near) > 2 * error(p2p_zo), (error(p2p_zo), error(near))
 
 
+class _Member:
+    """A stand-in partial model for `matching.pooled_partial`: a name and a frame search
+    with given features (`Model.match_partial`'s contract)."""
+
+    def __init__(self, name, features_of, feats_full, options):
+        self.config = SimpleNamespace(name=name)
+        self.features_of, self.feats_full, self.options = features_of, feats_full, options
+
+    def match_partial(self, pair, refine=True, feats_full=None):
+        from fmapjax.pipeline import search_partial_frame
+
+        return search_partial_frame(self.features_of, self.feats_full, pair, K, self.options,
+                                    0.01, refine)
+
+
+def test_the_pool_keeps_the_model_whose_map_is_right_over_a_mirrored_one():
+    # Two partial "models" on one pair: one reads the frame right, the other mirrored in x
+    # (a left-right flip, which no distance sees). The pool must keep the right one's map,
+    # by orientation and distortion alone, and give back that model's own result.
+    from fmapjax import matching
+    from fmapjax.config import EvalConfig
+
+    turned, features_of, feats_full, error = _frame_case(np.eye(3))
+    options = EvalConfig(mask="none", zoomout_k=110, frame_angles=(30.0,))
+    mirror = np.diag([-1.0, 1.0, 1.0])
+
+    def mirrored_of(xyz):
+        return features_of(xyz @ mirror)
+
+    right = _Member("right", features_of, feats_full, options)
+    wrong = _Member("wrong", mirrored_of, feats_full, options)
+    kept, maps, scores = matching.pooled_partial([wrong, right], turned)
+    assert kept == 1 and list(scores) == ["wrong", "right"]
+    alone = right.match_partial(turned)
+    assert np.array_equal(maps[1][2], alone[2]) and maps[1][3].kept == alone[3].kept
+    assert scores["right"] == alone[3].candidates[alone[3].kept][2]
+    # measured 2026-12-21: right 3.82 (orientation kept 0.82, distortion 0.166), mirrored
+    # 24.48 (0.22, 0.192)
+    assert not scores["wrong"].keeps_orientation and scores["right"].keeps_orientation
+    assert error(maps[1][2]) < 6.0 and error(maps[0][2]) > 3 * error(maps[1][2]), (
+        error(maps[1][2]), error(maps[0][2]))
+    assert matching.pooled_partial([right], turned)[::2] == (0, {})  # one model: no scoring
+    assert matching.member_names([right, right, wrong]) == ["right#0", "right#1", "wrong"]
+
+
 def test_bad_partial_inputs_are_named(case):
     full, part = case["full"].mesh, case["part"].mesh
     config = DataConfig(k=30)
@@ -400,3 +446,34 @@ def test_auto_keeps_the_better_of_the_partial_and_the_full_matcher_s_maps(case, 
         matching.match_partial(full.mesh, whole_mesh, tiny_partial_model, method="learned")
     assert cli.main(["match", "a.off", "b.off", "--method", "partial", "--out", "m"]) == 2
     assert "with --partial" in capsys.readouterr().err
+
+
+def test_partial_models_pooled_from_the_command_line(case, tiny_partial_model, tmp_path,
+                                                     capsys):
+    # Two copies of one model: every map ties, so the pool keeps the first, and its answer
+    # is the model's own; several models are refused where they cannot be pooled.
+    from fmapjax import cli, matching, model as M
+    from fmapjax.mesh import write_mesh
+
+    full_path, part_path = tmp_path / "full.off", tmp_path / "part.off"
+    write_mesh(full_path, case["full"].mesh)
+    write_mesh(part_path, case["part"].mesh)
+    common = ["--cache-dir", str(tmp_path / "c"), "match", str(full_path), str(part_path),
+              "--partial", "--frame-angles", "0"]
+    tiny = str(tiny_partial_model)
+    assert cli.main(common + ["--checkpoint", tiny, "--out", str(tmp_path / "one")]) == 0
+    capsys.readouterr()
+    assert cli.main(common + ["--checkpoint", tiny, tiny, "--out", str(tmp_path / "two")]) == 0
+    name = M.load(tiny).config.name
+    assert f"{name}#0 kept" in capsys.readouterr().out
+    assert np.array_equal(np.load(tmp_path / "two.npy"), np.load(tmp_path / "one.npy"))
+    assert cli.main(["match", str(full_path), str(part_path), "--checkpoint", tiny, tiny,
+                     "--out", str(tmp_path / "x")]) == 2
+    assert "one model, except with --partial" in capsys.readouterr().err
+    assert cli.main(["eval", tiny, str(M.SHIPPED), "--out", str(tmp_path / "e")]) == 2
+    assert "several models only for partial ones" in capsys.readouterr().err
+    model = M.load(tiny)
+    other = dataclasses.replace(model, config=dataclasses.replace(
+        model.config, data=dataclasses.replace(model.config.data, k=30)), label="k30")
+    with pytest.raises(InputError, match="k30: reads partial inputs unlike"):
+        matching.resolve_partial_models([model, other])
