@@ -199,12 +199,12 @@ def sampled_projection(net_config, params, shape: Shape, k: int, n_points: int =
     One compile per `n_points`, whatever the mesh size, so it is the cheap projection for
     searches that evaluate many rotations of one shape (`align.learned_rotation`).
     """
-    total = 0.0
-    for r in range(samples):
-        xyz, evecs_trans = draw(np.random.default_rng([seed, r]), shape, n_points, points)
-        total = total + jnp.asarray(evecs_trans[:k]) @ features(net_config, params,
-                                                                jnp.asarray(xyz))
-    return total / samples
+    draws = [draw(np.random.default_rng([seed, r]), shape, n_points, points)
+             for r in range(samples)]
+    xyz = np.stack([x for x, _ in draws])  # (samples, n_points, 3): one network call
+    evecs_trans = np.stack([e[:k] for _, e in draws])  # (samples, k, n_points)
+    F = features(net_config, params, jnp.asarray(xyz))
+    return jnp.einsum("skn,snd->kd", jnp.asarray(evecs_trans), F) / samples
 
 
 def match_features(feats1, spec1, feats2, spec2, k: int, options: EvalConfig = EvalConfig(),

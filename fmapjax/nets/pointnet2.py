@@ -437,9 +437,13 @@ class PointNet2(nn.Module):
 
 @programs.kept(static_argnums=0)  # tracing it costs a new process ~2 s per input size
 def features(config: PointNet2Config, params, xyz: jax.Array) -> jax.Array:
-    """Per-point features (n, d) of one shape's points xyz (n, 3), in the given order
-    (the ball query depends on it: see `learned_features`)."""
-    return PointNet2(config).apply(params, xyz[None])[0]
+    """Per-point features (..., n, d) of point clouds xyz (..., n, 3): one shape's points
+    (n, 3), or a batch of clouds of one size (b, n, 3), each in the given order (the ball
+    query depends on it: see `learned_features`). A batch is one network call: four
+    clouds of 2048 points ran in 0.15–0.22 s against 0.29–0.30 s one by one on the
+    2-core CPU (docs/LAB_NOTES.md), the same features to 1e-7."""
+    batch = xyz.reshape(-1, *xyz.shape[-2:])
+    return PointNet2(config).apply(params, batch).reshape(*xyz.shape[:-1], -1)
 
 
 def learned_features(config: PointNet2Config, params, xyz: np.ndarray, orders: int = 4,
@@ -456,12 +460,11 @@ def learned_features(config: PointNet2Config, params, xyz: np.ndarray, orders: i
     if orders < 1:
         raise InputError(f"orders must be >= 1, got {orders}")
     xyz = np.asarray(xyz, np.float32)
-    total = 0.0
-    for r in range(orders):
-        perm = np.random.default_rng([seed, r]).permutation(len(xyz))
-        inverse = np.argsort(perm)  # point i sits at position inverse[i] of the permuted input
-        total = total + features(config, params, jnp.asarray(xyz[perm]))[inverse]
-    return total / orders
+    perms = np.stack([np.random.default_rng([seed, r]).permutation(len(xyz))
+                      for r in range(orders)])
+    inverse = np.argsort(perms, axis=1)  # point i sits at inverse[r, i] of order r's input
+    f = features(config, params, jnp.asarray(xyz[perms]))  # (orders, n, d), one call
+    return jnp.take_along_axis(f, jnp.asarray(inverse)[:, :, None], axis=1).mean(0)
 
 
 def surface_features(config: PointNet2Config, params, xyz: np.ndarray, faces: np.ndarray,
@@ -480,13 +483,14 @@ def surface_features(config: PointNet2Config, params, xyz: np.ndarray, faces: np
     from fmapjax.mesh import sample_surface
 
     xyz = np.asarray(xyz, np.float64)
+    clouds = np.stack([sample_surface(xyz, faces, n_points, np.random.default_rng([seed, r]))
+                       for r in range(samples)])
+    f = np.asarray(features(config, params, jnp.asarray(clouds, jnp.float32)))  # one call
     total = 0.0
-    for r in range(samples):
-        points = sample_surface(xyz, faces, n_points, np.random.default_rng([seed, r]))
-        f = np.asarray(features(config, params, jnp.asarray(points, jnp.float32)))
+    for points, f_r in zip(clouds, f):
         dist, idx = cKDTree(points).query(xyz, k=3)
         w = 1.0 / np.maximum(dist, 1e-10)
         w = (w / w.sum(1, keepdims=True)).astype(np.float32)
         # in NumPy: as JAX ops each mesh size would compile its own small programs
-        total = total + np.einsum("nkd,nk->nd", f[idx], w)
+        total = total + np.einsum("nkd,nk->nd", f_r[idx], w)
     return jnp.asarray(total / samples)
