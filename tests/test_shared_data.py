@@ -241,7 +241,9 @@ def test_agreement_check_turns_a_twisted_scape_pose_and_keeps_a_right_one(data_r
 
 # `fmapjax eval fmapjax/pretrained/shrec16_partial` on these test pairs (2026-12-18, with the
 # slanted resolvent solve): 3.66 and 0.85 after ZoomOut; with the frame search (2026-12-20,
-# both kept a 30° turn): 3.10 and 0.82. The best-scoring wolf cut and hole
+# both kept a 30° turn): 3.10 and 0.82, which the pool of the two shipped partial models
+# keeps (2026-12-21: the fine-tune's maps, 4.89 and 0.84, distort more: 0.057 against
+# 0.036, 0.042 against 0.041; benchmarks/partial_pool.py). The best-scoring wolf cut and hole
 # (the smallest null shape, so quick), chosen so that a broken path shows; the test split's
 # means (22.4 cuts, 13.8 holes; 18.9 and 9.3 with the frame search) are in
 # docs/RESULTS.md. (With the solve of 2026-12-17, `cuts_wolf_shape_11` was the best cut,
@@ -252,7 +254,8 @@ PARTIAL_BOUNDS = {"cuts_wolf_shape_6": 8.0, "holes_wolf_shape_3": 3.0}
 @pytest.mark.parametrize("name", sorted(PARTIAL_BOUNDS))
 def test_partial_cli_with_the_shipped_model_on_shrec16_test_pairs(data_root, tmp_path, name):
     # Test pairs of the seeded split (never trained on, nor used to pick the step), through
-    # `fmapjax match NULL PARTIAL --partial` as a user runs it.
+    # `fmapjax match NULL PARTIAL --partial` as a user runs it (the two shipped models
+    # pooled).
     from fmapjax import cli, evaluate, geodesics
     from fmapjax.data import datasets
     from fmapjax.mesh import area, write_mesh

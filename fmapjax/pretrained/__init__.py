@@ -4,7 +4,9 @@ with and meta.json with the command and figures: `faust_cpu/`, the full-shape mo
 drawn on the surface), `faust_cpu_vertices/`, the full-shape model shipped before it
 (vertex input; `fmapjax match --checkpoint fmapjax/pretrained/faust_cpu_vertices`, and the
 start of `experiments/faust_surface_ft.toml`), `shrec16_partial/`, the partial model
-(`model.SHIPPED_PARTIAL`, what `fmapjax match --partial` loads), and `smal_cpu/`, the
+(`model.SHIPPED_PARTIAL`), and `shrec16_partial_ft/`, its fine-tune through the solve
+(`experiments/shrec16_partial_ft.toml`; the two are `matching.SHIPPED_PARTIALS`, the pair
+`fmapjax match --partial` pools), and `smal_cpu/`, the
 animal model (SMAL_r; `fmapjax match --checkpoint smal_cpu`), with its
 frame reference (`frame_reference.off`, which SRC is aligned to)."""
 
