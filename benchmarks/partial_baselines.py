@@ -9,7 +9,8 @@ model's evaluation) is matched into its class's null shape by `fmapjax.match` as
 `fmapjax match NULL PARTIAL` runs it: 'axiomatic' (`--method axiomatic`), 'auto' (the
 default: the shipped full model with automatic alignment, against the axiomatic map, the
 better kept); or by `fmapjax.match_partial` as `fmapjax match NULL PARTIAL --partial` runs
-it: 'partial' (the default: the shipped partial model alone), 'partial-auto' (`--method
+it: 'partial' (the default: the shipped partial models pooled; before 2026-12-21 the
+shipped partial model alone), 'partial-auto' (`--method
 auto`: also the full-shape matcher where PARTIAL has half of NULL's area, the better
 kept). Scored as `fmapjax eval` scores a partial model (`evaluate.partial_errors`:
 per partial vertex, the geodesic distance on the null shape to the barycentric ground
