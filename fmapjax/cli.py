@@ -530,11 +530,11 @@ def build_parser() -> argparse.ArgumentParser:
                         "(the default), the partial models' map; auto also runs the "
                         "full-shape matcher when TGT has at least half of SRC's area and "
                         "keeps the better map by the same score")
-    m.add_argument("--checkpoint", nargs="+", default=None, metavar="MODEL",
+    m.add_argument("--checkpoint", action="append", default=None, metavar="MODEL",
                    help="a run folder, a saved model folder or a shipped model's name (default: "
-                        "the shipped human model; animals: smal_cpu). With --partial, one or "
-                        "more partial models (default: the two shipped ones): each searches "
-                        "TGT's frame and the least distorted map is kept")
+                        "the shipped human model; animals: smal_cpu). With --partial, a "
+                        "partial model, repeated for several (default: the two shipped ones): "
+                        "each searches TGT's frame and the least distorted map is kept")
     m.add_argument("--zoomout", action=argparse.BooleanOptionalAction, default=True,
                    help="refine with ZoomOut (default on)")
     m.add_argument("--no-align", action="store_true",

@@ -463,12 +463,13 @@ def test_partial_models_pooled_from_the_command_line(case, tiny_partial_model, t
     tiny = str(tiny_partial_model)
     assert cli.main(common + ["--checkpoint", tiny, "--out", str(tmp_path / "one")]) == 0
     capsys.readouterr()
-    assert cli.main(common + ["--checkpoint", tiny, tiny, "--out", str(tmp_path / "two")]) == 0
+    assert cli.main(common + ["--checkpoint", tiny, "--checkpoint", tiny, "--out",
+                              str(tmp_path / "two")]) == 0
     name = M.load(tiny).config.name
     assert f"{name}#0 kept" in capsys.readouterr().out
     assert np.array_equal(np.load(tmp_path / "two.npy"), np.load(tmp_path / "one.npy"))
-    assert cli.main(["match", str(full_path), str(part_path), "--checkpoint", tiny, tiny,
-                     "--out", str(tmp_path / "x")]) == 2
+    assert cli.main(["match", str(full_path), str(part_path), "--checkpoint", tiny,
+                     "--checkpoint", tiny, "--out", str(tmp_path / "x")]) == 2
     assert "one model, except with --partial" in capsys.readouterr().err
     assert cli.main(["eval", tiny, str(M.SHIPPED), "--out", str(tmp_path / "e")]) == 2
     assert "several models only for partial ones" in capsys.readouterr().err
