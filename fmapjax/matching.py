@@ -425,8 +425,9 @@ class PartialMatchResult:
 # The default partial matcher: the shipped partial model and its fine-tune through the
 # solve, each searching PARTIAL's frame; the least distorted of their maps is kept
 # (`pooled_partial`). On SHREC'16's val split the pair beat the shipped model alone on
-# both kinds (cuts 12.06 -> 11.03, holes 8.45 -> 7.56) and the fine-tune alone on holes
-# (10.50), where each alone wins one kind (docs/RESULTS.md, "Two partial models").
+# both kinds (cuts 12.06 -> 11.03, holes 8.45 -> 7.62) and the fine-tune alone on holes
+# (10.50), where each alone wins one kind; test, once: cuts 13.50, holes 8.19
+# (docs/RESULTS.md, "Two partial models pooled").
 SHIPPED_PARTIALS = (SHIPPED_PARTIAL, SHIPPED_PARTIAL.parent / "shrec16_partial_ft")
 
 

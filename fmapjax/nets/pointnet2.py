@@ -441,7 +441,7 @@ def features(config: PointNet2Config, params, xyz: jax.Array) -> jax.Array:
     (n, 3), or a batch of clouds of one size (b, n, 3), each in the given order (the ball
     query depends on it: see `learned_features`). A batch is one network call: four
     clouds of 2048 points ran in 0.15–0.22 s against 0.29–0.30 s one by one on the
-    2-core CPU (docs/LAB_NOTES.md), the same features to 1e-7."""
+    2-core CPU (docs/LAB_NOTES.md), the same features to 4e-7."""
     batch = xyz.reshape(-1, *xyz.shape[-2:])
     return PointNet2(config).apply(params, batch).reshape(*xyz.shape[:-1], -1)
 
