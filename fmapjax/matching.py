@@ -493,11 +493,12 @@ def pooled_partial(models, pair, refine: bool = True, feats_full=None):
     maps = [m.match_partial(pair, refine, f) for m, f in zip(models, feats_full)]
     if len(models) == 1:
         return 0, maps, {}
-    score = quality.scorer(pair.full.mesh, pair.partial.mesh)
     scores = {}
     for name, (_, fitted, refined, frame) in zip(member_names(models), maps):
+        # a search scored its kept map already; PARTIAL's geodesics only where none ran
         scores[name] = (frame.candidates[frame.kept][2] if frame is not None
-                        else score(fitted if refined is None else refined))
+                        else quality.score(fitted if refined is None else refined,
+                                           pair.full.mesh, pair.partial.mesh))
     return list(scores).index(quality.choose(scores)), maps, scores
 
 

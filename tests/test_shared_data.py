@@ -245,8 +245,8 @@ def test_agreement_check_turns_a_twisted_scape_pose_and_keeps_a_right_one(data_r
 # keeps (2026-12-21: the fine-tune's maps, 4.89 and 0.84, distort more: 0.057 against
 # 0.036, 0.042 against 0.041; benchmarks/partial_pool.py). The best-scoring wolf cut and hole
 # (the smallest null shape, so quick), chosen so that a broken path shows; the test split's
-# means (22.4 cuts, 13.8 holes; 18.9 and 9.3 with the frame search) are in
-# docs/RESULTS.md. (With the solve of 2026-12-17, `cuts_wolf_shape_11` was the best cut,
+# means (22.4 cuts, 13.8 holes; 18.9 and 9.3 with the frame search; 13.5 and 8.2 with the
+# pool) are in docs/RESULTS.md. (With the solve of 2026-12-17, `cuts_wolf_shape_11` was the best cut,
 # 5.80; it scores 12.60 now.)
 PARTIAL_BOUNDS = {"cuts_wolf_shape_6": 8.0, "holes_wolf_shape_3": 3.0}
 
