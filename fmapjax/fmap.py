@@ -177,9 +177,11 @@ def solve_quadratic(A, B, mask=None, alpha=0.0, ops1=None, ops2=None, beta=0.0):
 
 
 @programs.kept(static_argnames=("chunk", "block"))
-def nn_query(x: jax.Array, y: jax.Array, chunk: int = 1024, block: int = 128) -> jax.Array:
+def nn_query(x: jax.Array, y: jax.Array, chunk: int = 1024, block: int = 128,
+             n_valid=None) -> jax.Array:
     """(m,) index of the nearest row of x (n, k) for each row of y (m, k), Euclidean; the
-    lowest index among equally near rows.
+    lowest index among equally near rows. n_valid (a scalar, may be traced): only x's first
+    n_valid rows are candidates, the rest is padding (`pad_rows`).
 
     Brute force on ‖x‖² − 2 y·x, in chunks of at most `chunk` query rows so memory stays
     O(chunk · n); the chunks split m evenly, so no work is wasted on padding.
@@ -189,7 +191,10 @@ def nn_query(x: jax.Array, y: jax.Array, chunk: int = 1024, block: int = 128) ->
     size = -(-m // n_chunks)
     yp = jnp.pad(y, ((0, n_chunks * size - m), (0, 0))).reshape(n_chunks, size, y.shape[1])
     nb = -(-n // block)  # x's rows in nb blocks; padded rows are infinitely far
-    xx = jnp.pad((x * x).sum(1), (0, nb * block - n), constant_values=jnp.inf)
+    xx = (x * x).sum(1)
+    if n_valid is not None:
+        xx = jnp.where(jnp.arange(n) < n_valid, xx, jnp.inf)
+    xx = jnp.pad(xx, (0, nb * block - n), constant_values=jnp.inf)
     xx = xx.reshape(nb, block)
     xt = jnp.pad(-2.0 * x.T, ((0, 0), (0, nb * block - n)))
 
@@ -216,18 +221,46 @@ def default_chunk(n1: int) -> int:
     return int(max(64, min(4096, 2 ** 21 // max(n1, 1))))
 
 
+def bucket(n: int) -> int:
+    """`n` rounded up to a multiple of 2^(⌊log2 n⌋ − 3): 8 sizes an octave, at most 12.5%
+    padding. The pairwise programs over vertex rows (`to_p2p`, ZoomOut) are compiled for
+    the buckets of the two vertex counts, so meshes of 4999, 5000 and 5002 vertices share
+    them, in one process and, through the kept programs, between processes."""
+    step = 1 << max(int(n).bit_length() - 4, 0)
+    return -(-int(n) // step) * step
+
+
+def pad_rows(a, n: int, axis: int = 0) -> jax.Array:
+    """`a` with zeros appended along `axis` up to length n; padded on the host where `a`
+    is concrete, so that no program is compiled for its own size."""
+    extra = n - a.shape[axis]
+    widths = [(0, 0)] * a.ndim
+    widths[axis] = (0, extra)
+    if isinstance(a, jax.core.Tracer):
+        return jnp.pad(a, widths)
+    return jnp.asarray(np.pad(np.asarray(a), widths) if extra else a)
+
+
+@programs.kept(static_argnames="chunk")
+def _to_p2p(C12, evecs1, evecs2, n1, chunk):
+    k2, k1 = C12.shape
+    return nn_query(evecs1[:, :k1] @ C12.T, evecs2[:, :k2], chunk=chunk, n_valid=n1)
+
+
 def to_p2p(C12: jax.Array, evecs1: jax.Array, evecs2: jax.Array) -> jax.Array:
     """p2p_21 (n2,): each vertex of shape 2 → nearest row of evecs1[:, :k1] C12ᵀ (n1, k2).
 
-    C12 (k2, k1); evecs1 (n1, ≥k1), evecs2 (n2, ≥k2).
+    C12 (k2, k1); evecs1 (n1, ≥k1), evecs2 (n2, ≥k2). Compiled once per `bucket` of n1, n2.
     """
     k2, k1 = C12.shape
     if k1 > evecs1.shape[1] or k2 > evecs2.shape[1]:
         raise InputError(f"C12 {C12.shape} needs at least {k1} and {k2} eigenvectors, "
                          f"got {evecs1.shape[1]} and {evecs2.shape[1]}")
     check_finite("C12", C12)  # a NaN row would have no nearest neighbour
-    emb1 = evecs1[:, :k1] @ C12.T
-    return nn_query(emb1, evecs2[:, :k2], chunk=default_chunk(evecs1.shape[0]))
+    n1, n2 = evecs1.shape[0], evecs2.shape[0]
+    e1, e2 = pad_rows(evecs1, bucket(n1)), pad_rows(evecs2, bucket(n2))
+    # n1 as an array: a Python number would be compiled in as a constant
+    return _to_p2p(C12, e1, e2, jnp.int32(n1), chunk=default_chunk(e1.shape[0]))[:n2]
 
 
 def from_p2p(p2p_21: jax.Array, evecs1: jax.Array, evecs_trans2: jax.Array) -> jax.Array:

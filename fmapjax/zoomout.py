@@ -3,8 +3,10 @@ bijective steps of Ren et al.'s discrete optimisation (2021) that can follow it.
 
 `zoomout`: from C12 (k0, k0), alternate p2p_21 = nearest neighbours of evecs2[:, :k] among
 evecs1[:, :k] C12ᵀ, and C12 = evecs_trans2[:k'] evecs1[p2p_21, :k'], with k' = k + step,
-up to k_final. One `jit` per (n1, n2, k0, k_final, step): the loop is unrolled over the
-static sizes, so each step runs at its own size without masking.
+up to k_final. One `jit` per (bucket of n1, bucket of n2, k0, k_final, step): the rows are
+padded to `fmap.bucket` sizes (padded rows of shape 1 are never matched, those of shape 2
+carry no mass), and the loop is unrolled over the static sizes, so each step runs at its
+own k without masking.
 
 `bijective`: both point maps, p2p_21 and p2p_12, refined together at one size, each
 asked to agree with its own functional map and with the inverse of the other's.
@@ -17,14 +19,14 @@ import jax.numpy as jnp
 
 from fmapjax import programs
 from fmapjax.errors import InputError
-from fmapjax.fmap import check_finite, default_chunk, from_p2p, nn_query
+from fmapjax.fmap import bucket, check_finite, default_chunk, from_p2p, nn_query, pad_rows
 
 
 @programs.kept(static_argnames=("k_final", "step", "chunk"))
-def _zoomout(C12, evecs1, evecs2, evecs_trans2, k_final, step, chunk):
+def _zoomout(C12, evecs1, evecs2, evecs_trans2, n1, k_final, step, chunk):
     k = C12.shape[0]
     while True:
-        p2p_21 = nn_query(evecs1[:, :k] @ C12.T, evecs2[:, :k], chunk=chunk)
+        p2p_21 = nn_query(evecs1[:, :k] @ C12.T, evecs2[:, :k], chunk=chunk, n_valid=n1)
         if k >= k_final:
             return C12, p2p_21
         k = min(k + step, k_final)
@@ -47,8 +49,12 @@ def zoomout(C12: jax.Array, evecs1: jax.Array, evecs2: jax.Array, evecs_trans2: 
     if min(evecs1.shape[1], evecs2.shape[1], evecs_trans2.shape[0]) < k_final:
         raise InputError(f"k_final={k_final} is larger than the bases "
                          f"({evecs1.shape[1]}, {evecs2.shape[1]} eigenvectors)")
-    return _zoomout(C12, evecs1, evecs2, evecs_trans2, k_final=k_final, step=step,
-                    chunk=default_chunk(evecs1.shape[0]))
+    n1, n2 = evecs1.shape[0], evecs2.shape[0]
+    e1, e2 = pad_rows(evecs1, bucket(n1)), pad_rows(evecs2, bucket(n2))
+    C12, p2p_21 = _zoomout(C12, e1, e2, pad_rows(evecs_trans2, bucket(n2), axis=1),
+                           jnp.int32(n1), k_final=k_final, step=step,
+                           chunk=default_chunk(e1.shape[0]))
+    return C12, p2p_21[:n2]
 
 
 @programs.kept(static_argnames=("iterations", "chunk1", "chunk2"))

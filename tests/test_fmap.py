@@ -239,3 +239,34 @@ def test_bijective_steps_make_the_two_maps_agree_and_keep_accuracy(pair):
     assert err(pair, b21) < err(pair, p2p_21)  # 2.42 against 2.57
     with pytest.raises(InputError, match="one size"):
         zoomout.bijective(p2p_21, p2p_12, e1, e2[:, :10], et1, et2, 5)
+
+
+def test_bucketed_maps_equal_the_unpadded_ones_and_share_one_program(rng, tmp_path):
+    # Rows padded to `bucket` sizes: the same maps as the plain algorithm on the unpadded
+    # arrays, a padded row never matched, and meshes of 1000 and 1003 vertices (one
+    # bucket) share one kept ZoomOut program.
+    from fmapjax import programs
+
+    assert [fmap.bucket(n) for n in (5, 1000, 1003, 1024, 5000, 5002)] == [
+        5, 1024, 1024, 1024, 5120, 5120]
+    programs.keep_in(tmp_path)
+    try:
+        for n1, n2 in ((1000, 1003), (1003, 1000)):
+            e1, e2 = rng.normal(size=(n1, 12)), rng.normal(size=(n2, 12))
+            C = np.eye(8) + 0.1 * rng.normal(size=(8, 8))
+            p2p = np.asarray(fmap.to_p2p(*(jnp.asarray(a, jnp.float32) for a in (C, e1, e2))))
+            direct = cKDTree(e1[:, :8] @ C.T).query(e2[:, :8])[1]
+            assert p2p.shape == (n2,) and p2p.max() < n1
+            assert (p2p == direct).mean() > 0.999  # float32 near-ties
+            et2 = (e2 / n2).T
+            Cz, pz = zoomout.zoomout(*(jnp.asarray(a, jnp.float32) for a in (C, e1, e2, et2)),
+                                     12, 2)
+            ref = C
+            for k in (10, 12):  # the plain algorithm, unpadded, in float64
+                ref = et2[:k] @ e1[cKDTree(e1[:, :k - 2] @ ref.T).query(e2[:, :k - 2])[1], :k]
+            q = cKDTree(e1 @ ref.T).query(e2)[1]
+            assert pz.shape == (n2,) and (np.asarray(pz) == q).mean() > 0.99
+            np.testing.assert_allclose(np.asarray(Cz), ref, atol=1e-3)
+    finally:
+        programs.keep_in(None)
+    assert len(list(tmp_path.glob("_zoomout-*.bin"))) == 1

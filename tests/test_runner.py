@@ -283,13 +283,13 @@ def test_match_cli_welds_a_triangle_soup(gen_root, tmp_path, capsys):
                     np.arange(3 * tgt.n_faces).reshape(-1, 3))  # as STL converters write
     welded = weld(soup)[0]
     write_mesh(tmp_path / "soup.ply", soup)
-    write_mesh(tmp_path / "welded.off", welded)
+    write_mesh(tmp_path / "welded.ply", welded)  # PLY keeps the coordinates exactly, as in soup
     common = ["--cache-dir", str(tmp_path / "cache"), "match", str(src)]
-    for name in ("soup.ply", "welded.off"):
+    for name in ("soup.ply", "welded.ply"):
         assert cli.main(common + [str(tmp_path / name), "--out", str(tmp_path / name),
                                   "--method", "axiomatic"]) == 0
     assert f"merged {len(soup.vertices) - tgt.n_vertices} vertices" in capsys.readouterr().out
-    out, clean = np.load(tmp_path / "soup.ply.npy"), np.load(tmp_path / "welded.off.npy")
+    out, clean = np.load(tmp_path / "soup.ply.npy"), np.load(tmp_path / "welded.ply.npy")
     assert out.shape == (len(soup.vertices),)
     np.testing.assert_array_equal(out, clean[cKDTree(welded.vertices).query(soup.vertices)[1]])
 
