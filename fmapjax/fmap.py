@@ -241,6 +241,14 @@ def pad_rows(a, n: int, axis: int = 0) -> jax.Array:
     return jnp.asarray(np.pad(np.asarray(a), widths) if extra else a)
 
 
+def unpad_rows(a, n: int) -> jax.Array:
+    """`a`'s first n rows, cut on the host where `a` is concrete (an eager slice would
+    compile a program for each n)."""
+    if isinstance(a, jax.core.Tracer) or a.shape[0] == n:
+        return a[:n]
+    return jnp.asarray(np.asarray(a)[:n])
+
+
 @programs.kept(static_argnames="chunk")
 def _to_p2p(C12, evecs1, evecs2, n1, chunk):
     k2, k1 = C12.shape
@@ -260,7 +268,8 @@ def to_p2p(C12: jax.Array, evecs1: jax.Array, evecs2: jax.Array) -> jax.Array:
     n1, n2 = evecs1.shape[0], evecs2.shape[0]
     e1, e2 = pad_rows(evecs1, bucket(n1)), pad_rows(evecs2, bucket(n2))
     # n1 as an array: a Python number would be compiled in as a constant
-    return _to_p2p(C12, e1, e2, jnp.int32(n1), chunk=default_chunk(e1.shape[0]))[:n2]
+    p2p_21 = _to_p2p(C12, e1, e2, jnp.int32(n1), chunk=default_chunk(e1.shape[0]))
+    return unpad_rows(p2p_21, n2)
 
 
 def from_p2p(p2p_21: jax.Array, evecs1: jax.Array, evecs_trans2: jax.Array) -> jax.Array:
