@@ -19,7 +19,9 @@ sys.path.insert(0, str(Path(__file__).parent))
 import common  # noqa: E402
 
 ap = argparse.ArgumentParser()
-ap.add_argument("--checkpoint", default=None, help="default: the shipped partial model")
+ap.add_argument("--checkpoint", nargs="+", default=None,
+                help="partial models, pooled as `fmapjax match --partial` pools them "
+                     "(default: the shipped ones)")
 ap.add_argument("--angles", type=float, nargs="+", default=[0.0, 30.0, 90.0, 180.0])
 ap.add_argument("--per-class", type=int, default=1)
 ap.add_argument("--frame-angles", type=float, nargs="+", default=None,
@@ -36,11 +38,8 @@ from fmapjax.data import datasets  # noqa: E402
 from fmapjax.mesh import area, centroid, rotate, rotation_matrix  # noqa: E402
 
 root, cache = common.data_root(), common.cache_dir()
-model = matching.resolve_partial_model(args.checkpoint)
-if args.frame_angles is not None:
-    model = model.with_eval(frame_angles=() if args.frame_angles == [0.0] else tuple(args.frame_angles))
-if args.any_frame:
-    model = model.with_eval(frame_any=True)
+model = matching.with_frame_search(matching.resolve_partial_models(args.checkpoint),
+                                   args.frame_angles, args.any_frame)
 print(f"benchmarks/partial_rotated.py {' '.join(sys.argv[1:])}; {common.machine()}")
 rng = np.random.default_rng(0)
 rows = {a: [] for a in args.angles}

@@ -172,21 +172,8 @@ def _match(args) -> int:
         if bad:
             raise InputError(f"--partial takes no {', '.join(bad)}: the partial model reads "
                              "the inputs in its own frame")
-        models = matching.resolve_partial_models(args.checkpoint)
-        if args.frame_angles is not None:
-            angles = () if args.frame_angles == [0.0] else tuple(args.frame_angles)
-            if angles:
-                from fmapjax.pipeline import frame_candidates
-
-                try:
-                    frame_candidates(angles)
-                except InputError:
-                    raise InputError(f"--frame-angles {args.frame_angles}: angles in (0, 180] "
-                                     "degrees, or 0 alone for none") from None
-            models = tuple(m.with_eval(frame_angles=angles) for m in models)
-        if args.any_frame:
-            models = tuple(m.with_eval(frame_any=True) for m in models)
-        model = models
+        model = matching.with_frame_search(matching.resolve_partial_models(args.checkpoint),
+                                           args.frame_angles, args.any_frame, "--frame-angles")
     for src, tgt, out in jobs:
         for path in (src, tgt):
             if path not in meshes:

@@ -470,6 +470,32 @@ def resolve_partial_models(models) -> tuple[Model, ...]:
     return out
 
 
+def with_frame_search(models, angles=None, any_frame: bool = False,
+                      name: str = "frame_angles") -> tuple[Model, ...]:
+    """`models` (partial, as `resolve_partial_models` gives them) with their frame search
+    set as `fmapjax match --frame-angles/--any-frame` sets it: angles in degrees, each in
+    (0, 180], or [0] alone for no search (None: each model's own `eval.frame_angles`);
+    any_frame: the 24 axis turns first (`eval.frame_any`). name: the angles' name in an
+    error."""
+    from fmapjax.pipeline import frame_candidates
+
+    models = tuple(models)
+    if angles is not None:
+        angles = tuple(float(a) for a in angles)
+        if angles == (0.0,):
+            angles = ()
+        else:
+            try:
+                frame_candidates(angles)
+            except InputError:
+                raise InputError(f"{name} {list(angles)}: angles in (0, 180] degrees, or 0 "
+                                 "alone for none") from None
+        models = tuple(m.with_eval(frame_angles=angles) for m in models)
+    if any_frame:
+        models = tuple(m.with_eval(frame_any=True) for m in models)
+    return models
+
+
 def member_names(models) -> list[str]:
     """One name per model for messages and reports: its config's name, numbered where two
     share one."""
