@@ -16,7 +16,10 @@ variant's vertex lies up to half an edge from the point (mean 0.4 on the anisotr
 8k copies of FAUST_r, 0 on the flips and noise, whose vertices stay), which a perfect map
 cannot remove. So each variant is also compared with the original's default map read
 through the same offset ("original, read there"): at the original's vertex nearest each
-variant vertex read.
+variant vertex read. And with ZoomOut started from the ground truth ("ZoomOut from the
+truth": the functional map at the model's k of the true map, each vertex of the variant
+taking the SRC match of its nearest ground-truth point, refined as the default refines):
+what the refinement gives on that variant from a perfect start, read the same way.
 
 --features: the stability of the network's features under re-triangulation, as the
 model's inference computes them (eval.points) and the other way: the distance of the
@@ -87,6 +90,24 @@ def test_pairs(dataset: str) -> list[tuple[str, str]]:
     return [pairs[i] for i in sorted(pick)]
 
 
+def zoomout_from_truth(src: M.Mesh, copy: M.Mesh, corr1: np.ndarray, corr2: np.ndarray) -> np.ndarray:
+    """p2p_21 (copy's vertices → SRC's, 0-based) of the default's ZoomOut started from the
+    true map's functional map at the model's k; corr1, corr2: the ground truth's rows."""
+    import jax.numpy as jnp
+    from scipy.spatial import cKDTree
+
+    from fmapjax import fmap, zoomout
+
+    k0, options = model.config.data.k, model.config.eval
+    s1, s2 = (model.prepare(n, m, IDENTITY, k=options.zoomout_k)
+              for n, m in (("src", src), ("copy", copy)))
+    truth = corr1[cKDTree(copy.vertices[corr2]).query(copy.vertices)[1]]
+    e1, e2, et2 = (jnp.asarray(a) for a in (s1.evecs, s2.evecs, s2.evecs_trans))
+    C12 = fmap.from_p2p(jnp.asarray(truth), e1[:, :k0], et2[:k0])
+    return np.asarray(zoomout.zoomout(C12, e1, e2, et2, options.zoomout_k,
+                                      options.zoomout_step)[1])
+
+
 def relative_gap(fa: np.ndarray, fb: np.ndarray) -> float:
     """‖fa − fb‖ at corresponding rows relative to the spatially varying part of fa
     (constant offsets removed), as tests/test_pointnet2.py measures it."""
@@ -127,9 +148,9 @@ def features_table():
 
 def match_table():
     rows = []
-    print("| dataset | variant | TGT vertices | default | learned | axiomatic | chosen | "
-          "TGT frame | frame vs original, deg | s |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    print("| dataset | variant | TGT vertices | default | learned | axiomatic | "
+          "ZoomOut from the truth | chosen | TGT frame | frame vs original, deg | s |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for dataset in args.datasets:
         for src_name, tgt_name in test_pairs(dataset):
             src = D.load_shape(dataset, src_name, root)
@@ -149,7 +170,9 @@ def match_table():
                 r = matching.match(src, copy, model=model)
                 wall = time.perf_counter() - t
                 err = {name: float(evaluate.geodesic_errors(p2p, vts1, corr2, dist1, 1.0).mean())
-                       for name, p2p in (("default", r.p2p_21_refined), *r.candidates.items())}
+                       for name, p2p in (("default", r.p2p_21_refined), *r.candidates.items(),
+                                         ("zoomout_from_truth",
+                                          zoomout_from_truth(src, copy, vts1, corr2)))}
                 if v == "original":
                     frame_of_original = r.alignment_tgt.rotation
                     map_of_original = r.p2p_21_refined
@@ -170,24 +193,29 @@ def match_table():
                     Path(args.out).write_text(json.dumps(rows, indent=1))
                 print(f"| {dataset} {src_name}→{tgt_name} | {v} | {copy.n_vertices} | "
                       f"{err['default']:.2f} | {err['learned']:.2f} | {err['axiomatic']:.2f} | "
-                      f"{r.method} | {row['tgt_frame']} | {turn:.1f} | {wall:.0f} |", flush=True)
+                      f"{err['zoomout_from_truth']:.2f} | {r.method} | {row['tgt_frame']} | {turn:.1f} | {wall:.0f} |", flush=True)
     print("\n| dataset | variant | default mean (worst) | learned | axiomatic | "
           "default / original | original, read there | default / that | "
-          "largest frame change, deg |\n|---|---|---|---|---|---|---|---|---|")
+          "ZoomOut from the truth | its / original's | default / it | "
+          "largest frame change, deg |\n|---|---|---|---|---|---|---|---|---|---|---|---|")
     for dataset in args.datasets:
-        base = np.mean([r["default"] for r in rows if r["dataset"] == dataset
-                        and r["variant"] == "original"] or [np.nan])
+        base, truth_base = (np.mean([r[k] for r in rows if r["dataset"] == dataset
+                                     and r["variant"] == "original"] or [np.nan])
+                            for k in ("default", "zoomout_from_truth"))
         for v in args.variants:
             sel = [r for r in rows if r["dataset"] == dataset and r["variant"] == v]
             if not sel:
                 continue
             mean = {k: np.mean([r.get(k, np.nan) for r in sel])
-                    for k in ("default", "learned", "axiomatic", "original_read_there")}
+                    for k in ("default", "learned", "axiomatic", "original_read_there",
+                              "zoomout_from_truth")}
             worst = max(r["default"] for r in sel)
             print(f"| {dataset} | {v} | {mean['default']:.2f} ({worst:.2f}) | "
                   f"{mean['learned']:.2f} | {mean['axiomatic']:.2f} | "
                   f"{mean['default'] / base:.2f} | {mean['original_read_there']:.2f} | "
                   f"{mean['default'] / mean['original_read_there']:.2f} | "
+                  f"{mean['zoomout_from_truth']:.2f} | {mean['zoomout_from_truth'] / truth_base:.2f} | "
+                  f"{mean['default'] / mean['zoomout_from_truth']:.2f} | "
                   f"{max(r['frame_vs_original'] for r in sel):.1f} |")
     return rows
 

@@ -270,3 +270,27 @@ def test_bucketed_maps_equal_the_unpadded_ones_and_share_one_program(rng, tmp_pa
     finally:
         programs.keep_in(None)
     assert len(list(tmp_path.glob("_zoomout-*.bin"))) == 1
+
+
+def test_bijective_steps_are_wired_into_the_learned_matcher(pair, rng):
+    # eval.bijective_steps: match_features refines its ZoomOut map with the reverse map
+    # solved from the same features, as zoomout.bijective does it by hand; 0 leaves it.
+    from fmapjax import pipeline
+    from fmapjax.config import EvalConfig
+
+    sp1, sp2 = pair["sp1"], pair["sp2"]
+    mix = rng.normal(size=(20, 16))
+    f1 = jnp.asarray(sp1.evecs[:, :20] @ mix, jnp.float32)
+    f2 = jnp.asarray(sp2.evecs[:, :20] @ mix, jnp.float32)
+    plain = EvalConfig(zoomout_k=40)
+    _, _, p2p_zo = pipeline.match_features(f1, sp1, f2, sp2, 20, plain)
+    _, _, bij = pipeline.match_features(f1, sp1, f2, sp2, 20, EvalConfig(zoomout_k=40,
+                                                                         bijective_steps=3))
+    A = fmap.project(jnp.asarray(sp1.evecs_trans), f1, 20)
+    B = fmap.project(jnp.asarray(sp2.evecs_trans), f2, 20)
+    p2p_12_zo = pipeline.match_projections(B, sp2, A, sp1, plain, 40)[2]
+    e1, e2, et2 = basis(pair, 40)
+    et1 = jnp.asarray(sp1.evecs_trans[:40], jnp.float32)
+    by_hand = zoomout.bijective(p2p_zo, p2p_12_zo, e1, e2, et1, et2, 3)[0]
+    np.testing.assert_array_equal(bij, np.asarray(by_hand))
+    assert (bij != p2p_zo).mean() > 0.01  # the steps ran and moved the map
