@@ -1,0 +1,86 @@
+"""What ZoomOut can give on FAUST_r test pairs: refined from the ground truth, and from the
+learned map, under several settings (issue 26).
+
+    python benchmarks/refinement_ceiling.py [--model PATH] [--pairs 20] [--seed 0]
+                                            [--settings 110:5 110:1 150:5 200:5]
+
+Seeded test pairs in the frames of the model's alignment file, as `fmapjax eval` reads
+them. For each pair, two starting maps at the model's k: the learned C12 (the model's
+features and solve, before ZoomOut) and the ground truth's (C12 = evecs_trans2[:k]
+evecs1[p2p_21], each vertex of TGT taking the SRC match of its nearest ground-truth
+point), each refined by ZoomOut to K_FINAL in steps of STEP for every --settings entry
+K_FINAL:STEP. Mean geodesic error ×100 on unit-area SRC (Dijkstra), as Table 1 reads it.
+The ground truth's row is the ceiling of the refinement: no network can start it better.
+"""
+import argparse
+import dataclasses
+import sys
+import warnings
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).parent))
+import common  # noqa: E402
+
+ap = argparse.ArgumentParser()
+ap.add_argument("--model", default=None, help="a saved model or run folder (default: shipped)")
+ap.add_argument("--pairs", type=int, default=20)
+ap.add_argument("--seed", type=int, default=0)
+ap.add_argument("--settings", nargs="+", default=["110:5", "110:1", "150:5", "200:5"])
+args = ap.parse_args()
+warnings.simplefilter("ignore")
+
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+from scipy.spatial import cKDTree  # noqa: E402
+
+from fmapjax import evaluate, fmap, geodesics, model as MD, zoomout  # noqa: E402
+from fmapjax.data import datasets as D  # noqa: E402
+from fmapjax.data.prepare import alignments_for, prepare_shape  # noqa: E402
+
+settings = [tuple(int(x) for x in s.split(":")) for s in args.settings]
+root, cache = common.data_root(), common.cache_dir()
+model = MD.load(args.model)
+data = model.config.inference_data()
+data = dataclasses.replace(data, k=max([data.k] + [k for k, _ in settings]))
+k0, dataset = model.config.data.k, model.config.data.dataset
+names = D.shape_names(dataset, "test", root)
+pairs = [(a, b) for i, a in enumerate(names) for b in names[i + 1:]]
+pick = np.random.default_rng(args.seed).choice(len(pairs), min(args.pairs, len(pairs)),
+                                               replace=False)
+pairs = [pairs[i] for i in sorted(pick)]
+frames = alignments_for(data, names)
+shapes, vts, feats, dists = {}, {}, {}, {}
+
+
+def shape(name: str):
+    if name not in shapes:
+        mesh = D.load_shape(dataset, name, root)
+        shapes[name] = prepare_shape(name, mesh, frames[name], data, cache)
+        vts[name] = D.load_vts(dataset, name, mesh.n_vertices, root, mesh.kept)
+        feats[name] = model.features(shapes[name])
+    return shapes[name]
+
+
+print(f"benchmarks/refinement_ceiling.py {' '.join(sys.argv[1:])}; model {model.label}; "
+      f"{common.machine()}")
+columns = [(start, k, step) for start in ("truth", "learned") for k, step in settings]
+print("| pair | " + " | ".join(f"{s} → {k}, step {st}" for s, k, st in columns) + " |")
+print("|---|" + "---|" * len(columns))
+errors = {c: [] for c in columns}
+for a, b in pairs:
+    s1, s2 = shape(a), shape(b)
+    if a not in dists:
+        dists[a] = geodesics.source_rows(s1.mesh, vts[a])
+    truth = vts[a][cKDTree(s2.mesh.vertices[vts[b]]).query(s2.mesh.vertices)[1]]
+    e1, e2, et2 = (jnp.asarray(x, jnp.float32) for x in (s1.evecs, s2.evecs, s2.evecs_trans))
+    starts = {"truth": fmap.from_p2p(jnp.asarray(truth), e1[:, :k0], et2[:k0]),
+              "learned": jnp.asarray(model.match(s1, s2, refine=False,
+                                                 feats=(feats[a], feats[b]))[0])}
+    for start, k, step in columns:
+        p2p = zoomout.zoomout(starts[start], e1, e2, et2, k, step)[1]
+        errors[(start, k, step)].append(
+            float(evaluate.geodesic_errors(p2p, vts[a], vts[b], dists[a], 1.0).mean()))
+    print(f"| {a} → {b} | " + " | ".join(f"{errors[c][-1]:.2f}" for c in columns) + " |",
+          flush=True)
+print(f"| **mean of {len(pairs)}** | " + " | ".join(f"**{np.mean(errors[c]):.2f}**"
+                                                   for c in columns) + " |")
