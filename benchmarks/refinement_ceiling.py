@@ -11,10 +11,13 @@ evecs1[p2p_21], each vertex of TGT taking the SRC match of its nearest ground-tr
 point), each refined by ZoomOut to K_FINAL in steps of STEP for every --settings entry
 K_FINAL:STEP. Mean geodesic error ×100 on unit-area SRC (Dijkstra), as Table 1 reads it.
 The ground truth's row is the ceiling of the refinement: no network can start it better.
+Last row: the median wall time of one ZoomOut of the learned map (the first pair, which
+compiles, left out).
 """
 import argparse
 import dataclasses
 import sys
+import time
 import warnings
 from pathlib import Path
 
@@ -67,6 +70,7 @@ columns = [(start, k, step) for start in ("truth", "learned") for k, step in set
 print("| pair | " + " | ".join(f"{s} → {k}, step {st}" for s, k, st in columns) + " |")
 print("|---|" + "---|" * len(columns))
 errors = {c: [] for c in columns}
+seconds = {c: [] for c in columns}
 for a, b in pairs:
     s1, s2 = shape(a), shape(b)
     if a not in dists:
@@ -77,10 +81,14 @@ for a, b in pairs:
               "learned": jnp.asarray(model.match(s1, s2, refine=False,
                                                  feats=(feats[a], feats[b]))[0])}
     for start, k, step in columns:
-        p2p = zoomout.zoomout(starts[start], e1, e2, et2, k, step)[1]
+        t = time.perf_counter()
+        p2p = np.asarray(zoomout.zoomout(starts[start], e1, e2, et2, k, step)[1])
+        seconds[(start, k, step)].append(time.perf_counter() - t)
         errors[(start, k, step)].append(
             float(evaluate.geodesic_errors(p2p, vts[a], vts[b], dists[a], 1.0).mean()))
     print(f"| {a} → {b} | " + " | ".join(f"{errors[c][-1]:.2f}" for c in columns) + " |",
           flush=True)
 print(f"| **mean of {len(pairs)}** | " + " | ".join(f"**{np.mean(errors[c]):.2f}**"
                                                    for c in columns) + " |")
+print("| ZoomOut's median seconds | " + " | ".join(f"{np.median(seconds[c][1:]):.2f}"
+                                              for c in columns) + " |")

@@ -45,6 +45,9 @@ from fmapjax.data.prepare import Shape, turned
 # meshes costs (5000 / 1000)² = 25× the nearest-neighbour work of one between their samples,
 # and a rigid fit or a mean gap over 1000 spread points moves little.
 SAMPLES = 1000
+# Their ZoomOuts' step, whatever the final refinement's (`eval.zoomout_step`): the chain was
+# measured with it, and a search runs ZoomOut many times.
+SEARCH_ZOOMOUT_STEP = 5
 
 
 def vertex_weights(mesh: Mesh) -> np.ndarray:
@@ -251,7 +254,7 @@ def learned_rotation(mesh: Mesh, alignment: Alignment, reference: Mesh,
         for _ in range(iterations):
             shape, A = project(a)
             p2p = match_projections(A_ref, ref_at.spectrum, A, at.spectrum, options,
-                                    zoomout_k)[2]
+                                    zoomout_k, SEARCH_ZOOMOUT_STEP)[2]
             # Every vertex counts alike, as in the fits the models learned their frames
             # from: weighted by area, FAUST_r's twisted pose 8 lands 12° from that frame
             # and the learned maps of FAUST_r's own meshes get worse (docs/LAB_NOTES.md).
@@ -376,7 +379,8 @@ def agreement_rotation(mesh: Mesh, alignment: Alignment,
         # a mean over the surface, not the vertex list: each sample weighs its area
         curve.append(np.mean([
             map_disagreement(r_at.idx[match_projections(A_ref, r_at.spectrum, A, at.spectrum,
-                                                        model.config.eval, zoomout_k)[2]],
+                                                        model.config.eval, zoomout_k,
+                                                        SEARCH_ZOOMOUT_STEP)[2]],
                              x[at.idx], r.mesh.vertices, at.areas)
             for A_ref, r, r_at, x in zip(A_refs, refs, refs_at, intrinsic)]))
     curve = np.array(curve)

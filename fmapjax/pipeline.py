@@ -250,9 +250,10 @@ def fmap_energy(A, spec1, B, spec2, options: EvalConfig = EvalConfig()) -> float
 
 
 def match_projections(A, spec1, B, spec2, options: EvalConfig = EvalConfig(),
-                      zoomout_k: int | None = None):
+                      zoomout_k: int | None = None, zoomout_step: int | None = None):
     """`match_features` from the projections A (k1, d), B (k2, d) of the two shapes'
-    features: (C12 (k2, k1), p2p_21, p2p_21 after ZoomOut to `zoomout_k` or None)."""
+    features: (C12 (k2, k1), p2p_21, p2p_21 after ZoomOut to `zoomout_k` or None), in
+    steps of `zoomout_step` (None: `options.zoomout_step`)."""
     k1, k2 = A.shape[0], B.shape[0]
     C12 = fmap.solve_penalised(A, B, jnp.asarray(spec1.evals[:k1]),
                                jnp.asarray(spec2.evals[:k2]), options.mask, options.alpha)
@@ -260,8 +261,9 @@ def match_projections(A, spec1, B, spec2, options: EvalConfig = EvalConfig(),
     p2p = np.asarray(fmap.to_p2p(C12, e1, e2))
     p2p_zo = None
     if zoomout_k:
+        step = options.zoomout_step if zoomout_step is None else zoomout_step
         p2p_zo = np.asarray(zoomout.zoomout(C12, e1, e2, jnp.asarray(spec2.evecs_trans),
-                                            zoomout_k, options.zoomout_step)[1])
+                                            zoomout_k, step)[1])
     return np.asarray(C12), p2p, p2p_zo
 
 
