@@ -6,9 +6,11 @@ drawn on the surface), `faust_cpu_vertices/`, the full-shape model shipped befor
 start of `experiments/faust_surface_ft.toml`), `shrec16_partial/`, the partial model
 (`model.SHIPPED_PARTIAL`), and `shrec16_partial_ft/`, its fine-tune through the solve
 (`experiments/shrec16_partial_ft.toml`; the two are `matching.SHIPPED_PARTIALS`, the pair
-`fmapjax match --partial` pools), and `smal_cpu/`, the
-animal model (SMAL_r; `fmapjax match --checkpoint smal_cpu`), with its
-frame reference (`frame_reference.off`, which SRC is aligned to)."""
+`fmapjax match --partial` pools), `smal_cpu/`, the
+animal model (SMAL_r; `fmapjax match --checkpoint smal_cpu`; since 2026-12-21 the one below
+fine-tuned on surface points), with its frame reference (`frame_reference.off`, which SRC
+is aligned to), and `smal_cpu_vertices/`, the animal model shipped before it (vertex
+input; the start of `experiments/smal_surface_ft.toml`)."""
 
 from __future__ import annotations
 
