@@ -39,3 +39,19 @@ def median_time(fn, repeats: int = 3) -> float:
         fn()
         times.append(time.perf_counter() - t)
     return statistics.median(times)
+
+
+def truth_fmap(s1, s2, corr1, corr2, k: int):
+    """C12 (k, k) of the ground truth between two prepared shapes (`Shape` or `Spectrum`
+    with a mesh): every vertex of s2 takes the s1 match of its nearest ground-truth point
+    (corr2: s2's rows of the points, corr1: s1's), then C12 = evecs_trans2[:k]
+    evecs1[p2p_21, :k]. The start no network can better, for a refinement's ceiling."""
+    import jax.numpy as jnp
+    from scipy.spatial import cKDTree
+
+    from fmapjax import fmap
+
+    vertices2 = s2.mesh.vertices
+    p2p_21 = corr1[cKDTree(vertices2[corr2]).query(vertices2)[1]]
+    return fmap.from_p2p(jnp.asarray(p2p_21), jnp.asarray(s1.evecs[:, :k]),
+                         jnp.asarray(s2.evecs_trans[:k]))

@@ -39,7 +39,7 @@ from fmapjax.mesh import area, centroid, rotate, rotation_matrix  # noqa: E402
 
 root, cache = common.data_root(), common.cache_dir()
 model = matching.with_frame_search(matching.resolve_partial_models(args.checkpoint),
-                                   args.frame_angles, args.any_frame)
+                                   args.frame_angles, args.any_frame, "--frame-angles")
 print(f"benchmarks/partial_rotated.py {' '.join(sys.argv[1:])}; {common.machine()}")
 rng = np.random.default_rng(0)
 rows = {a: [] for a in args.angles}

@@ -34,9 +34,8 @@ warnings.simplefilter("ignore")
 
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
-from scipy.spatial import cKDTree  # noqa: E402
 
-from fmapjax import evaluate, fmap, geodesics, model as MD, zoomout  # noqa: E402
+from fmapjax import evaluate, geodesics, model as MD, zoomout  # noqa: E402
 from fmapjax.data import datasets as D  # noqa: E402
 from fmapjax.data.prepare import alignments_for, prepare_shape  # noqa: E402
 
@@ -75,9 +74,8 @@ for a, b in pairs:
     s1, s2 = shape(a), shape(b)
     if a not in dists:
         dists[a] = geodesics.source_rows(s1.mesh, vts[a])
-    truth = vts[a][cKDTree(s2.mesh.vertices[vts[b]]).query(s2.mesh.vertices)[1]]
     e1, e2, et2 = (jnp.asarray(x, jnp.float32) for x in (s1.evecs, s2.evecs, s2.evecs_trans))
-    starts = {"truth": fmap.from_p2p(jnp.asarray(truth), e1[:, :k0], et2[:k0]),
+    starts = {"truth": common.truth_fmap(s1, s2, vts[a], vts[b], k0),
               "learned": jnp.asarray(model.match(s1, s2, refine=False,
                                                  feats=(feats[a], feats[b]))[0])}
     for start, k, step in columns:

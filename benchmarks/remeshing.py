@@ -94,16 +94,14 @@ def zoomout_from_truth(src: M.Mesh, copy: M.Mesh, corr1: np.ndarray, corr2: np.n
     """p2p_21 (copy's vertices → SRC's, 0-based) of the default's ZoomOut started from the
     true map's functional map at the model's k; corr1, corr2: the ground truth's rows."""
     import jax.numpy as jnp
-    from scipy.spatial import cKDTree
 
-    from fmapjax import fmap, zoomout
+    from fmapjax import zoomout
 
-    k0, options = model.config.data.k, model.config.eval
+    options = model.config.eval
     s1, s2 = (model.prepare(n, m, IDENTITY, k=options.zoomout_k)
               for n, m in (("src", src), ("copy", copy)))
-    truth = corr1[cKDTree(copy.vertices[corr2]).query(copy.vertices)[1]]
+    C12 = common.truth_fmap(s1, s2, corr1, corr2, model.config.data.k)
     e1, e2, et2 = (jnp.asarray(a) for a in (s1.evecs, s2.evecs, s2.evecs_trans))
-    C12 = fmap.from_p2p(jnp.asarray(truth), e1[:, :k0], et2[:k0])
     return np.asarray(zoomout.zoomout(C12, e1, e2, et2, options.zoomout_k,
                                       options.zoomout_step)[1])
 

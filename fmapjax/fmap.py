@@ -230,10 +230,10 @@ def bucket(n: int) -> int:
     return -(-int(n) // step) * step
 
 
-def pad_rows(a, n: int, axis: int = 0) -> jax.Array:
-    """`a` with zeros appended along `axis` up to length n; padded on the host where `a`
-    is concrete, so that no program is compiled for its own size."""
-    extra = n - a.shape[axis]
+def pad_rows(a, axis: int = 0) -> jax.Array:
+    """`a` with zeros appended along `axis` up to the `bucket` of its length; padded on the
+    host where `a` is concrete, so that no program is compiled for its own size."""
+    extra = bucket(a.shape[axis]) - a.shape[axis]
     widths = [(0, 0)] * a.ndim
     widths[axis] = (0, extra)
     if isinstance(a, jax.core.Tracer):
@@ -266,7 +266,7 @@ def to_p2p(C12: jax.Array, evecs1: jax.Array, evecs2: jax.Array) -> jax.Array:
                          f"got {evecs1.shape[1]} and {evecs2.shape[1]}")
     check_finite("C12", C12)  # a NaN row would have no nearest neighbour
     n1, n2 = evecs1.shape[0], evecs2.shape[0]
-    e1, e2 = pad_rows(evecs1, bucket(n1)), pad_rows(evecs2, bucket(n2))
+    e1, e2 = pad_rows(evecs1), pad_rows(evecs2)
     # n1 as an array: a Python number would be compiled in as a constant
     p2p_21 = _to_p2p(C12, e1, e2, jnp.int32(n1), chunk=default_chunk(e1.shape[0]))
     return unpad_rows(p2p_21, n2)

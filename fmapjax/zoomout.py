@@ -19,8 +19,7 @@ import jax.numpy as jnp
 
 from fmapjax import programs
 from fmapjax.errors import InputError
-from fmapjax.fmap import (bucket, check_finite, default_chunk, from_p2p, nn_query, pad_rows,
-                          unpad_rows)
+from fmapjax.fmap import check_finite, default_chunk, from_p2p, nn_query, pad_rows, unpad_rows
 
 
 @programs.kept(static_argnames=("k_final", "step", "chunk"))
@@ -51,8 +50,8 @@ def zoomout(C12: jax.Array, evecs1: jax.Array, evecs2: jax.Array, evecs_trans2: 
         raise InputError(f"k_final={k_final} is larger than the bases "
                          f"({evecs1.shape[1]}, {evecs2.shape[1]} eigenvectors)")
     n1, n2 = evecs1.shape[0], evecs2.shape[0]
-    e1, e2 = pad_rows(evecs1, bucket(n1)), pad_rows(evecs2, bucket(n2))
-    C12, p2p_21 = _zoomout(C12, e1, e2, pad_rows(evecs_trans2, bucket(n2), axis=1),
+    e1, e2 = pad_rows(evecs1), pad_rows(evecs2)
+    C12, p2p_21 = _zoomout(C12, e1, e2, pad_rows(evecs_trans2, axis=1),
                            jnp.int32(n1), k_final=k_final, step=step,
                            chunk=default_chunk(e1.shape[0]))
     return C12, unpad_rows(p2p_21, n2)
