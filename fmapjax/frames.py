@@ -25,8 +25,10 @@ HALF_TURN = np.diag([-1.0, 1.0, -1.0])  # 180° about the up axis (+y)
 @dataclasses.dataclass(frozen=True, eq=False)
 class Alignment:
     """rotation (3, 3): x ↦ R (x − c) + c puts the shape in the common frame; confidence in
-    [0, 1]; method: how the rotation was obtained ('geometric', 'reference:NAME',
-    'learned:NAME', 'manual', 'identity', ...)."""
+    [0, 1], on the scale of the estimator that set it (each in `align` states its own: a
+    vote's clarity, an energy ratio, a disagreement ratio), so comparable only between
+    alignments of one method; method: how the rotation was obtained ('geometric',
+    'reference:NAME', 'learned:NAME', 'manual', 'identity', ...)."""
 
     rotation: np.ndarray
     confidence: float
