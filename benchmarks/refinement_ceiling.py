@@ -1,18 +1,20 @@
-"""What ZoomOut can give on FAUST_r test pairs: refined from the ground truth, and from the
+"""What ZoomOut can give on FAUST_r pairs: refined from the ground truth, and from the
 learned map, under several settings (issue 26).
 
     python benchmarks/refinement_ceiling.py [--model PATH] [--pairs 20] [--seed 0]
                                             [--settings 110:5 110:1 150:5 200:5]
+                                            [--starts truth learned] [--split test]
 
-Seeded test pairs in the frames of the model's alignment file, as `fmapjax eval` reads
-them. For each pair, two starting maps at the model's k: the learned C12 (the model's
+Seeded pairs of --split (test, or train to choose a setting away from the test pairs) in
+the frames of the model's alignment file, as `fmapjax eval` reads them. For each pair,
+the starting maps at the model's k named by --starts: the learned C12 (the model's
 features and solve, before ZoomOut) and the ground truth's (C12 = evecs_trans2[:k]
 evecs1[p2p_21], each vertex of TGT taking the SRC match of its nearest ground-truth
-point), each refined by ZoomOut to K_FINAL in steps of STEP for every --settings entry
-K_FINAL:STEP. Mean geodesic error ×100 on unit-area SRC (Dijkstra), as Table 1 reads it.
-The ground truth's row is the ceiling of the refinement: no network can start it better.
-Last row: the median wall time of one ZoomOut of the learned map (the first pair, which
-compiles, left out).
+point), each refined by ZoomOut under every --settings entry: K_FINAL:STEP, or a
+schedule K1:STEP1/K2:STEP2/... (steps of STEP1 up to K1, then of STEP2 up to K2).
+Mean geodesic error ×100 on unit-area SRC (Dijkstra), as Table 1 reads it. The ground
+truth's row is the ceiling of the refinement: no network can start it better. Last row:
+the median wall time of one ZoomOut (the first pair, which compiles, left out).
 """
 import argparse
 import dataclasses
@@ -29,6 +31,8 @@ ap.add_argument("--model", default=None, help="a saved model or run folder (defa
 ap.add_argument("--pairs", type=int, default=20)
 ap.add_argument("--seed", type=int, default=0)
 ap.add_argument("--settings", nargs="+", default=["110:5", "110:1", "150:5", "200:5"])
+ap.add_argument("--split", choices=["train", "test"], default="test")
+ap.add_argument("--starts", nargs="+", choices=["truth", "learned"], default=["truth", "learned"])
 args = ap.parse_args()
 warnings.simplefilter("ignore")
 
@@ -39,13 +43,14 @@ from fmapjax import evaluate, geodesics, model as MD, zoomout  # noqa: E402
 from fmapjax.data import datasets as D  # noqa: E402
 from fmapjax.data.prepare import alignments_for, prepare_shape  # noqa: E402
 
-settings = [tuple(int(x) for x in s.split(":")) for s in args.settings]
+settings = [tuple(tuple(int(x) for x in leg.split(":")) for leg in s.split("/"))
+            for s in args.settings]  # each a schedule: ((k, step), ...)
 root, cache = common.data_root(), common.cache_dir()
 model = MD.load(args.model)
 data = model.config.inference_data()
-data = dataclasses.replace(data, k=max([data.k] + [k for k, _ in settings]))
+data = dataclasses.replace(data, k=max([data.k] + [k for s in settings for k, _ in s]))
 k0, dataset = model.config.data.k, model.config.data.dataset
-names = D.shape_names(dataset, "test", root)
+names = D.shape_names(dataset, args.split, root)
 pairs = [(a, b) for i, a in enumerate(names) for b in names[i + 1:]]
 pick = np.random.default_rng(args.seed).choice(len(pairs), min(args.pairs, len(pairs)),
                                                replace=False)
@@ -65,8 +70,9 @@ def shape(name: str):
 
 print(f"benchmarks/refinement_ceiling.py {' '.join(sys.argv[1:])}; model {model.label}; "
       f"{common.machine()}")
-columns = [(start, k, step) for start in ("truth", "learned") for k, step in settings]
-print("| pair | " + " | ".join(f"{s} → {k}, step {st}" for s, k, st in columns) + " |")
+columns = [(start, s) for start in args.starts for s in settings]
+print("| pair | " + " | ".join(f"{start} → " + ", ".join(f"{k} in steps of {st}" for k, st in s)
+                             for start, s in columns) + " |")
 print("|---|" + "---|" * len(columns))
 errors = {c: [] for c in columns}
 seconds = {c: [] for c in columns}
@@ -75,14 +81,18 @@ for a, b in pairs:
     if a not in dists:
         dists[a] = geodesics.source_rows(s1.mesh, vts[a])
     e1, e2, et2 = (jnp.asarray(x, jnp.float32) for x in (s1.evecs, s2.evecs, s2.evecs_trans))
-    starts = {"truth": common.truth_fmap(s1, s2, vts[a], vts[b], k0),
-              "learned": jnp.asarray(model.match(s1, s2, refine=False,
-                                                 feats=(feats[a], feats[b]))[0])}
-    for start, k, step in columns:
+    starts = {"truth": lambda: common.truth_fmap(s1, s2, vts[a], vts[b], k0),
+              "learned": lambda: jnp.asarray(model.match(s1, s2, refine=False,
+                                                         feats=(feats[a], feats[b]))[0])}
+    starts = {s: starts[s]() for s in args.starts}
+    for start, schedule in columns:
         t = time.perf_counter()
-        p2p = np.asarray(zoomout.zoomout(starts[start], e1, e2, et2, k, step)[1])
-        seconds[(start, k, step)].append(time.perf_counter() - t)
-        errors[(start, k, step)].append(
+        C12 = starts[start]
+        for k, step in schedule:
+            C12, p2p = zoomout.zoomout(C12, e1, e2, et2, k, step)
+        p2p = np.asarray(p2p)
+        seconds[(start, schedule)].append(time.perf_counter() - t)
+        errors[(start, schedule)].append(
             float(evaluate.geodesic_errors(p2p, vts[a], vts[b], dists[a], 1.0).mean()))
     print(f"| {a} → {b} | " + " | ".join(f"{errors[c][-1]:.2f}" for c in columns) + " |",
           flush=True)
