@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import tomllib
+import types
 import typing
 from pathlib import Path
 
@@ -119,7 +120,8 @@ class EvalConfig:
     ('resolvent', 'laplacian' or 'none' = the training lstsq) of relative weight `alpha`
     (`pipeline.match_features`, and for partial models `pipeline.match_partial`, whose
     best weight is far larger: 1000 for the shipped one); ZoomOut from k to `zoomout_k`
-    in steps of `zoomout_step`, then `bijective_steps` of `zoomout.bijective` with the map
+    in steps of `zoomout_step` (an int, or legs [[k1, s1], [k2, s2], ...]:
+    `zoomout.sizes`), then `bijective_steps` of `zoomout.bijective` with the map
     solved the other way from the same features (0: none; full shapes only). Partial models
     only, `frame_angles`: degrees of the turns about x, y and z that
     `pipeline.search_partial_frame` tries on the partial shape's network input, keeping the
@@ -133,7 +135,7 @@ class EvalConfig:
     mask: str = "resolvent"
     alpha: float = 1.0
     zoomout_k: int = 110
-    zoomout_step: int = 5
+    zoomout_step: int | tuple = 5
     bijective_steps: int = 0
     frame_angles: tuple = ()
     frame_any: bool = False
@@ -200,7 +202,16 @@ def _coerce(cls, value, where: str):
             raise InputError(f"{where}: unknown field(s) {', '.join(sorted(unknown))}")
         return cls(**{k: _coerce(hints[k], v, f"{where}.{k}") for k, v in value.items()})
     origin = typing.get_origin(cls) or cls
+    if origin is types.UnionType:  # the first type the value is
+        for arm in typing.get_args(cls):
+            try:
+                return _coerce(arm, value, where)
+            except InputError:
+                pass
+        raise InputError(f"{where}: expected {cls}, got {value!r}")
     if origin is tuple:
+        if not isinstance(value, (list, tuple)):
+            raise InputError(f"{where}: expected a list, got {value!r}")
         return tuple(tuple(x) if isinstance(x, list) else x for x in value)
     if origin is float and isinstance(value, int):
         return float(value)

@@ -23,10 +23,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from fmapjax import programs
+from fmapjax import fmap, programs
 from fmapjax.errors import InputError
-from fmapjax import fmap
 from fmapjax.fmap import check_finite, default_chunk, from_p2p, nn_query
+from fmapjax.zoomout import sizes as zoomout_sizes
 
 RANK_CAP = 40  # the paper's
 
@@ -112,23 +112,20 @@ def to_p2p(C12: jax.Array, evecs_full: jax.Array, evecs_partial: jax.Array) -> j
                     chunk=default_chunk(evecs_full.shape[0]))
 
 
-def zoomout_schedule(evals_partial, evals_full, k0: int, k_final: int, step: int,
+def zoomout_schedule(evals_partial, evals_full, k0: int, k_final: int, step,
                      cap: int | None = None) -> tuple[tuple[int, int], ...]:
-    """((k, r), ...): the sizes of a rank-aware ZoomOut from k0 to k_final full eigenpairs
-    in steps of `step`, each with its rank r = `rank` against the first k full eigenvalues
-    (capped by `cap` and by the partial basis's size): the map grows along its slanted
-    diagonal instead of as a square."""
+    """((k, r), ...): the sizes of a rank-aware ZoomOut from k0 to k_final full
+    eigenpairs through `fmapjax.zoomout.sizes(k0, k_final, step)` (k0 first), each with
+    its rank r = `rank` against the first k full eigenvalues (capped by `cap` and by the
+    partial basis's size): the map grows along its slanted diagonal instead of as a
+    square."""
     evals_partial, evals_full = np.asarray(evals_partial), np.asarray(evals_full)
     if k_final > len(evals_full):
         raise InputError(f"zoomout to k={k_final} needs {k_final} full eigenpairs, got "
                          f"{len(evals_full)}")
     cap = len(evals_partial) if cap is None else min(cap, len(evals_partial))
-    sizes, k = [], k0
-    while True:
-        sizes.append((k, rank(evals_partial, evals_full[:k], cap)))
-        if k >= k_final:
-            return tuple(sizes)
-        k = min(k + step, k_final)
+    return tuple((k, rank(evals_partial, evals_full[:k], cap))
+                 for k in (k0, *zoomout_sizes(k0, k_final, step)))
 
 
 @programs.kept(static_argnames=("schedule", "chunk"))

@@ -250,7 +250,7 @@ def fmap_energy(A, spec1, B, spec2, options: EvalConfig = EvalConfig()) -> float
 
 
 def match_projections(A, spec1, B, spec2, options: EvalConfig = EvalConfig(),
-                      zoomout_k: int | None = None, zoomout_step: int | None = None):
+                      zoomout_k: int | None = None, zoomout_step: int | tuple | None = None):
     """`match_features` from the projections A (k1, d), B (k2, d) of the two shapes'
     features: (C12 (k2, k1), p2p_21, p2p_21 after ZoomOut to `zoomout_k` or None), in
     steps of `zoomout_step` (None: `options.zoomout_step`)."""

@@ -2,11 +2,11 @@
 bijective steps of Ren et al.'s discrete optimisation (2021) that can follow it.
 
 `zoomout`: from C12 (k0, k0), alternate p2p_21 = nearest neighbours of evecs2[:, :k] among
-evecs1[:, :k] C12ᵀ, and C12 = evecs_trans2[:k'] evecs1[p2p_21, :k'], with k' = k + step,
-up to k_final. One `jit` per (bucket of n1, bucket of n2, k0, k_final, step): the rows are
-padded to `fmap.bucket` sizes (padded rows of shape 1 are never matched, those of shape 2
-carry no mass), and the loop is unrolled over the static sizes, so each step runs at its
-own k without masking.
+evecs1[:, :k] C12ᵀ, and C12 = evecs_trans2[:k'] evecs1[p2p_21, :k'], with k' the next of
+`sizes(k0, k_final, step)`. One `jit` per (bucket of n1, bucket of n2, k0, sizes): the
+rows are padded to `fmap.bucket` sizes (padded rows of shape 1 are never matched, those of
+shape 2 carry no mass), and the loop is unrolled over the static sizes, so each step runs
+at its own k without masking.
 
 `bijective`: both point maps, p2p_21 and p2p_12, refined together at one size, each
 asked to agree with its own functional map and with the inverse of the other's.
@@ -22,20 +22,48 @@ from fmapjax.errors import InputError
 from fmapjax.fmap import check_finite, default_chunk, from_p2p, nn_query, pad_rows, unpad_rows
 
 
-@programs.kept(static_argnames=("k_final", "step", "chunk"))
-def _zoomout(C12, evecs1, evecs2, evecs_trans2, n1, k_final, step, chunk):
+def sizes(k0: int, k_final: int, step) -> tuple[int, ...]:
+    """The sizes ZoomOut grows a (k0, k0) map through, k0 left out, ending at k_final.
+
+    step: an int, or legs ((k1, s1), (k2, s2), ...): steps of s1 up to k1, then of s2 up
+    to k2, and so on, then steps of the last s up to k_final. From k0 = 30, ((60, 2),
+    (110, 10)) gives 32, 34, ..., 60, 70, ..., 110: small steps where the map is coarse
+    and each step moves it most, larger ones where a step costs most (docs/RESULTS.md).
+    """
+    def positive(x) -> bool:
+        return isinstance(x, int) and not isinstance(x, bool) and x >= 1
+
+    legs = ((k_final, step),) if positive(step) else step
+    if (not isinstance(legs, (tuple, list)) or not legs
+            or not all(isinstance(g, (tuple, list)) and len(g) == 2 and all(map(positive, g))
+                       for g in legs)):
+        raise InputError(f"a ZoomOut step is an int ≥ 1 or legs [[k, step], ...] of ints "
+                         f"≥ 1, got {step!r}")
+    if k_final < k0:
+        raise InputError(f"need k_final ≥ {k0}, got {k_final}")
+    out, k = [], k0
+    for until, s in (*legs, (k_final, legs[-1][1])):
+        until = min(until, k_final)
+        while k < until:
+            k = min(k + s, until)
+            out.append(k)
+    return tuple(out)
+
+
+@programs.kept(static_argnames=("sizes", "chunk"))
+def _zoomout(C12, evecs1, evecs2, evecs_trans2, n1, sizes, chunk):
     k = C12.shape[0]
-    while True:
-        p2p_21 = nn_query(evecs1[:, :k] @ C12.T, evecs2[:, :k], chunk=chunk, n_valid=n1)
-        if k >= k_final:
-            return C12, p2p_21
-        k = min(k + step, k_final)
+    p2p_21 = nn_query(evecs1[:, :k] @ C12.T, evecs2[:, :k], chunk=chunk, n_valid=n1)
+    for k in sizes:
         C12 = from_p2p(p2p_21, evecs1[:, :k], evecs_trans2[:k])
+        p2p_21 = nn_query(evecs1[:, :k] @ C12.T, evecs2[:, :k], chunk=chunk, n_valid=n1)
+    return C12, p2p_21
 
 
 def zoomout(C12: jax.Array, evecs1: jax.Array, evecs2: jax.Array, evecs_trans2: jax.Array,
-            k_final: int, step: int = 1) -> tuple[jax.Array, jax.Array]:
-    """Refine a square C12 (k0, k0) to (k_final, k_final).
+            k_final: int, step=1) -> tuple[jax.Array, jax.Array]:
+    """Refine a square C12 (k0, k0) to (k_final, k_final) through `sizes(k0, k_final,
+    step)`: step an int, or legs ((k1, s1), ...) as `sizes` reads them.
 
     evecs1 (n1, ≥k_final), evecs2 (n2, ≥k_final), evecs_trans2 (≥k_final, n2).
     Returns (C12 (k_final, k_final), p2p_21 (n2,), 0-based, from the final map).
@@ -43,8 +71,7 @@ def zoomout(C12: jax.Array, evecs1: jax.Array, evecs2: jax.Array, evecs_trans2: 
     k0 = C12.shape[0]
     if C12.shape != (k0, k0):
         raise InputError(f"zoomout needs a square C12, got {C12.shape}")
-    if k_final < k0 or step < 1:
-        raise InputError(f"need k_final ≥ {k0} and step ≥ 1, got {k_final}, {step}")
+    grow = sizes(k0, k_final, step)
     check_finite("C12", C12)
     if min(evecs1.shape[1], evecs2.shape[1], evecs_trans2.shape[0]) < k_final:
         raise InputError(f"k_final={k_final} is larger than the bases "
@@ -52,8 +79,7 @@ def zoomout(C12: jax.Array, evecs1: jax.Array, evecs2: jax.Array, evecs_trans2: 
     n1, n2 = evecs1.shape[0], evecs2.shape[0]
     e1, e2 = pad_rows(evecs1), pad_rows(evecs2)
     C12, p2p_21 = _zoomout(C12, e1, e2, pad_rows(evecs_trans2, axis=1),
-                           jnp.int32(n1), k_final=k_final, step=step,
-                           chunk=default_chunk(e1.shape[0]))
+                           jnp.int32(n1), sizes=grow, chunk=default_chunk(e1.shape[0]))
     return C12, unpad_rows(p2p_21, n2)
 
 

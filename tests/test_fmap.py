@@ -101,6 +101,30 @@ def test_zoomout_reduces_error(pair):
     assert err(pair, p2p) < 0.75 * before
 
 
+def test_zoomout_legs_are_the_chained_refinements(pair):
+    # Legs ((k1, s1), (k2, s2)): the map of ZoomOut in steps of s1 to k1, refined from
+    # there in steps of s2 to k2; an int step is one leg to k_final.
+    assert zoomout.sizes(30, 110, ((60, 2), (110, 10))) == (*range(32, 61, 2), 70, 80, 90, 100,
+                                                            110)
+    assert zoomout.sizes(30, 110, 5) == zoomout.sizes(30, 110, ((110, 5),)) == tuple(
+        range(35, 111, 5))
+    assert zoomout.sizes(30, 47, ((40, 4),)) == (34, 38, 40, 44, 47)  # the last step goes on
+    assert zoomout.sizes(20, 20, 3) == ()
+    for bad in (0, 2.0, True, (), ((40, 0),), ((40,),), "2"):
+        with pytest.raises(InputError, match="ZoomOut step"):
+            zoomout.sizes(20, 60, bad)
+    e1, e2, et2 = basis(pair, 60)
+    C0 = fmap.from_p2p(jnp.asarray(pair["gt"]), e1[:, :20], et2[:20])
+    C0 = C0 + jnp.asarray(np.random.default_rng(1).normal(scale=0.25, size=(20, 20)), jnp.float32)
+    C, p2p = zoomout.zoomout(C0, e1, e2, et2, 60, ((40, 2), (60, 5)))
+    C_ref, p2p_ref = zoomout.zoomout(zoomout.zoomout(C0, e1, e2, et2, 40, 2)[0], e1, e2, et2,
+                                     60, 5)
+    np.testing.assert_array_equal(np.asarray(p2p), np.asarray(p2p_ref))
+    np.testing.assert_allclose(np.asarray(C), np.asarray(C_ref), atol=1e-6)
+    assert not np.array_equal(np.asarray(p2p), np.asarray(zoomout.zoomout(C0, e1, e2, et2, 60,
+                                                                          5)[1]))
+
+
 def test_losses_zero_on_isometry_positive_on_random(pair, rng):
     e1, e2, et2 = basis(pair, 30)
     e1f, e2f, et1 = basis({"sp1": pair["sp2"], "sp2": pair["sp1"]}, 30)  # reverse direction
