@@ -43,6 +43,13 @@ def test_config_defaults_overrides_and_errors(tmp_path):
         C.load(bad)
     with pytest.raises(InputError, match="expected int"):
         C.load(None, ['train.steps="many"'])
+    # an int | tuple field: either, hashable (a static argument), through a saved config too
+    cfg = C.load(None, ["eval.zoomout_step=[[40, 1], [110, 10]]"])
+    assert cfg.eval.zoomout_step == ((40, 1), (110, 10))
+    assert C.from_dict(C.to_dict(cfg)) == cfg and hash(cfg.eval.zoomout_step)
+    assert C.load(None, ["eval.zoomout_step=2"]).eval.zoomout_step == 2
+    with pytest.raises(InputError, match=r"eval.zoomout_step: expected int \| tuple"):
+        C.load(None, ['eval.zoomout_step="fine"'])
 
 
 def test_shipped_configs_load():
