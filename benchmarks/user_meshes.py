@@ -2,13 +2,15 @@
 a triangle soup (as STL converters write), coarser and finer remeshings.
 
     python benchmarks/user_meshes.py [--src tr_reg_080] [--tgt tr_reg_081] [--method learned]
+                                     [--model PATH]
 
 Each variant of TGT is written to a temporary folder and matched to SRC through the CLI
-(default model, automatic alignment, ZoomOut). Scoring (ground truth used only here), as
-FAUST_r's own .vts were made: each .vts point of TGT is read at the variant's vertex nearest
-to it (in TGT's units; never a debris vertex); mean geodesic error ×100 on unit-area SRC.
-On a coarse variant that reading includes the resolution's own error (its nearest vertex
-may be an edge away). Wall times are within one process: the first call compiles.
+(the shipped model, or --model's through `--checkpoint`; automatic alignment, ZoomOut).
+Scoring (ground truth used only here), as FAUST_r's own .vts were made: each .vts point
+of TGT is read at the variant's vertex nearest to it (in TGT's units; never a debris
+vertex); mean geodesic error ×100 on unit-area SRC. On a coarse variant that reading
+includes the resolution's own error (its nearest vertex may be an edge away). Wall times
+are within one process: the first call compiles.
 """
 import argparse
 import contextlib
@@ -26,6 +28,7 @@ ap = argparse.ArgumentParser()
 ap.add_argument("--src", default="tr_reg_080")
 ap.add_argument("--tgt", default="tr_reg_081")
 ap.add_argument("--method", default="learned", choices=["learned", "axiomatic"])
+ap.add_argument("--model", default=None, help="a saved model or run folder (default: shipped)")
 args = ap.parse_args()
 warnings.simplefilter("ignore")
 
@@ -63,8 +66,8 @@ def variants():
     yield "subdivided twice", U, G, U
 
 
-print(f"FAUST_r {args.src} → {args.tgt} variants, fmapjax match --method {args.method}; "
-      f"{common.machine()}")
+print(f"FAUST_r {args.src} → {args.tgt} variants, fmapjax match --method {args.method}"
+      f"{' --checkpoint ' + args.model if args.model else ''}; {common.machine()}")
 print("| TGT variant | vertices | error | wall s | what the CLI said |\n|---|---|---|---|---|")
 with tempfile.TemporaryDirectory() as tmp:
     src_path = Path(tmp) / "src.off"
@@ -75,8 +78,9 @@ with tempfile.TemporaryDirectory() as tmp:
         printed = io.StringIO()
         t = time.perf_counter()
         with contextlib.redirect_stdout(printed):
-            cli.main(["--cache-dir", str(CACHE), "match", str(src_path), str(path), "--out", str(Path(tmp) / f"out{i}"),
-                      "--method", args.method])
+            cli.main(["--cache-dir", str(CACHE), "match", str(src_path), str(path),
+                      "--out", str(Path(tmp) / f"out{i}"), "--method", args.method,
+                      *(["--checkpoint", args.model] if args.model else [])])
         wall = time.perf_counter() - t
         p2p = np.load(Path(tmp) / f"out{i}.npy")
         on = np.flatnonzero(np.isfinite(pos).all(1))
