@@ -20,6 +20,7 @@ import common  # noqa: E402
 
 from fmapjax import align, quality  # noqa: E402
 from fmapjax.data import datasets  # noqa: E402
+from fmapjax.mesh import vertex_weights  # noqa: E402
 from fmapjax.frames import HALF_TURN, apply, kabsch, rotation_angle  # noqa: E402
 from fmapjax.pipeline import match_axiomatic  # noqa: E402
 
@@ -42,7 +43,7 @@ for i in sorted(pick):
     src, tgt = datasets.load_shape(args.dataset, a, root), datasets.load_shape(args.dataset, b, root)
     ref = apply(src, align.geometric_rotation(src))
     intrinsic = match_axiomatic(ref, tgt, cache_dir=cache).best
-    w = align.vertex_weights(tgt)
+    w = vertex_weights(tgt)
     R, _ = align.robust_kabsch(tgt.vertices, ref.vertices[intrinsic], weights=w)
     x = (tgt.vertices - (w[:, None] * tgt.vertices).sum(0)) @ R.T
     toe = align.toe_offset(x, w, np.array([0.0, 1, 0]), np.array([0.0, 0, 1]))

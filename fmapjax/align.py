@@ -34,10 +34,10 @@ import numpy as np
 from fmapjax.errors import InputError
 from fmapjax.frames import (HALF_TURN, IDENTITY, Alignment, apply, kabsch, nearest_rotation,
                             rotation_angle)
-from fmapjax.mesh import Mesh, face_areas, rotation_matrix
+from fmapjax.mesh import Mesh, rotation_matrix, spread_samples, vertex_weights
 from fmapjax.model import Model
 from fmapjax.pipeline import (AxiomaticConfig, fmap_energy, match_axiomatic, match_projections)
-from fmapjax.quality import farthest_vertices, orientation_share
+from fmapjax.quality import orientation_share
 from fmapjax.spectral import Spectrum
 from fmapjax.data.prepare import Shape, turned
 
@@ -48,13 +48,6 @@ SAMPLES = 1000
 # Their ZoomOuts' step, whatever the final refinement's (`eval.zoomout_step`): the chain was
 # measured with it, and a search runs ZoomOut many times.
 SEARCH_ZOOMOUT_STEP = 5
-
-
-def vertex_weights(mesh: Mesh) -> np.ndarray:
-    """(n,) lumped (barycentric) vertex areas, summing to 1."""
-    w = np.zeros(mesh.n_vertices)
-    np.add.at(w, mesh.faces.ravel(), np.repeat(face_areas(mesh.vertices, mesh.faces) / 3, 3))
-    return w / w.sum()
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -77,11 +70,8 @@ class Samples:
 def on_samples(shape: Shape, count: int = SAMPLES) -> Samples:
     """`shape` (prepared, unit area) read at `count` spread vertices (all of a smaller
     mesh); the same for any rigid turn of it."""
-    from scipy.spatial import cKDTree
-
     mesh = shape.mesh
-    idx = farthest_vertices(mesh, count)
-    owner = cKDTree(mesh.vertices[idx]).query(mesh.vertices)[1]
+    idx, owner = spread_samples(mesh, count)
     areas = np.bincount(owner, vertex_weights(mesh), minlength=len(idx))
     counts = np.bincount(owner, minlength=len(idx)).astype(np.float64)
     return Samples(idx, Spectrum(shape.evals, shape.evecs[idx], areas), counts, areas)

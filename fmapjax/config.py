@@ -121,9 +121,10 @@ class EvalConfig:
     (`pipeline.match_features`, and for partial models `pipeline.match_partial`, whose
     best weight is far larger: 1000 for the shipped one); ZoomOut from k to `zoomout_k`
     in steps of `zoomout_step` (an int, or legs [[k1, s1], [k2, s2], ...]:
-    `zoomout.sizes`), then `bijective_steps` of `zoomout.bijective` with the map
-    solved the other way from the same features (0: none; full shapes only). Partial models
-    only, `frame_angles`: degrees of the turns about x, y and z that
+    `zoomout.sizes`), the steps between `zoomout_samples` vertices spread over each shape
+    and only the last map over all (0: every step over all; `zoomout.zoomout`), then
+    `bijective_steps` of `zoomout.bijective` with the map solved the other way from the
+    same features (0: none; full shapes only). Partial models only, `frame_angles`: degrees of the turns about x, y and z that
     `pipeline.search_partial_frame` tries on the partial shape's network input, keeping the
     frame whose refined map is least distorted (empty: the input as it is); `frame_any`:
     before those, the 24 turns that take the axes onto axes (`pipeline.axis_turns`), for an
@@ -136,6 +137,7 @@ class EvalConfig:
     alpha: float = 1.0
     zoomout_k: int = 110
     zoomout_step: int | tuple = 5
+    zoomout_samples: int = 2000
     bijective_steps: int = 0
     frame_angles: tuple = ()
     frame_any: bool = False

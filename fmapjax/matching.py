@@ -23,7 +23,7 @@ from fmapjax import align, pretrained, quality
 from fmapjax.data.prepare import Shape
 from fmapjax.errors import InputError
 from fmapjax.frames import HALF_TURN, IDENTITY, Alignment
-from fmapjax.mesh import Mesh, area, one_piece, pieces_above, read_mesh
+from fmapjax.mesh import Mesh, area, one_piece, pieces_above, read_mesh, vertex_weights
 from fmapjax.model import SHIPPED_PARTIAL, Model, is_saved
 from fmapjax.model import load as load_model
 from fmapjax.pipeline import AxiomaticConfig, match_axiomatic
@@ -170,7 +170,7 @@ def _half_turn_check(model: Model, tgt: Mesh, learned: _Learned, feats1, zoomout
         # back swap with left and right), so the scores above barely tell it; the
         # axiomatic map does not depend on the frame, and when it keeps orientation it is
         # not flipped either: the right learned map lies near it.
-        w = align.vertex_weights(learned.s2.mesh)
+        w = vertex_weights(learned.s2.mesh)
         gap_kept = align.map_disagreement(kept_map, intrinsic, s1.mesh.vertices, w)
         gap_half = align.map_disagreement(half_map, intrinsic, s1.mesh.vertices, w)
         line += f"; off the axiomatic map {gap_half:.3f} against {gap_kept:.3f}"

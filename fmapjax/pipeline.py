@@ -21,7 +21,8 @@ import numpy as np
 from fmapjax import descriptors, fmap, partial, programs, zoomout
 from fmapjax.config import EvalConfig
 from fmapjax.data.prepare import PartialPair, Shape, draw
-from fmapjax.mesh import Mesh, normalise
+from fmapjax.errors import InputError
+from fmapjax.mesh import Mesh, area, normalise, spread_samples, vertex_weights
 from fmapjax.nets.pointnet2 import features
 from fmapjax.spectral import Spectrum, cached_eigenpairs
 
@@ -35,7 +36,8 @@ class AxiomaticConfig:
     (Laplacian penalty with `mask`, 'resolvent' or 'laplacian') + w_dcomm (commutativity
     with the descriptors' multiplication operators) + w_orient (with their orientation
     operators), each term divided by its scale at C = 0 or C = I so the weights are
-    relative. ZoomOut from k to `zoomout_k` in steps of `zoomout_step`, then
+    relative. ZoomOut from k to `zoomout_k` in steps of `zoomout_step`, the steps between
+    `zoomout_samples` vertices spread over each shape (0: all; `zoomout.zoomout`), then
     `bijective_steps` of `zoomout.bijective` with the map fitted the other way (0: none).
     """
 
@@ -50,6 +52,7 @@ class AxiomaticConfig:
     mask: str = "resolvent"
     zoomout_k: int = 110
     zoomout_step: int = 5
+    zoomout_samples: int = 2000
     bijective_steps: int = 0
 
     @property
@@ -148,6 +151,18 @@ def term_scales(A, B, mask, descr_ops, orient_ops) -> jnp.ndarray:
                       ops(*descr_ops, False), ops(*orient_ops, True)])
 
 
+def zoomout_samples(mesh1: Mesh, mesh2: Mesh, count: int) -> tuple | None:
+    """`zoomout.zoomout`'s samples for a map from mesh1 to mesh2: (idx1, idx2, mass2),
+    `count` vertices spread over each (`mesh.spread_samples`), each of mesh2's weighing the
+    share of its area nearest it (`vertex_weights` of its cell) times mesh2's area; None
+    (every vertex) where count is 0 or neither mesh has more vertices."""
+    if not count or max(mesh1.n_vertices, mesh2.n_vertices) <= count:
+        return None
+    idx2, owner = spread_samples(mesh2, count)
+    mass2 = np.bincount(owner, vertex_weights(mesh2), minlength=len(idx2)) * area(mesh2)
+    return spread_samples(mesh1, count)[0], idx2, mass2
+
+
 def match_axiomatic(mesh1: Mesh, mesh2: Mesh, config: AxiomaticConfig = AxiomaticConfig(),
                     refine: bool = True, cache_dir=None) -> Match:
     """Match two meshes with no learning: p2p_21 maps mesh2's vertices to mesh1's (both
@@ -170,11 +185,13 @@ def match_axiomatic(mesh1: Mesh, mesh2: Mesh, config: AxiomaticConfig = Axiomati
     C12_zo = p2p_21_zo = None
     if refine:
         t0 = time.perf_counter()
-        C12_zo, p2p_21_zo = zoomout.zoomout(C12, evecs1, evecs2, jnp.asarray(s2.evecs_trans),
-                                            config.zoomout_k, config.zoomout_step)
+        C12_zo, p2p_21_zo = zoomout.zoomout(
+            C12, evecs1, evecs2, jnp.asarray(s2.evecs_trans), config.zoomout_k,
+            config.zoomout_step, zoomout_samples(mesh1, mesh2, config.zoomout_samples))
         if C21 is not None:
-            p2p_12_zo = zoomout.zoomout(C21, evecs2, evecs1, jnp.asarray(s1.evecs_trans),
-                                        config.zoomout_k, config.zoomout_step)[1]
+            p2p_12_zo = zoomout.zoomout(
+                C21, evecs2, evecs1, jnp.asarray(s1.evecs_trans), config.zoomout_k,
+                config.zoomout_step, zoomout_samples(mesh2, mesh1, config.zoomout_samples))[1]
             p2p_21_zo = refine_bijective(p2p_21_zo, p2p_12_zo, s1, s2, config.zoomout_k,
                                          config.bijective_steps)
             C12_zo = fmap.from_p2p(jnp.asarray(p2p_21_zo), evecs1[:, :config.zoomout_k],
@@ -214,16 +231,27 @@ def match_features(feats1, spec1, feats2, spec2, k: int, options: EvalConfig = E
     (≥k,), evecs (n, ≥k, or ≥options.zoomout_k to refine), evecs_trans (same, n)).
 
     C12 by `fmap.solve_penalised(options.mask, options.alpha)` ('none': plain lstsq); ZoomOut
-    to `options.zoomout_k` in steps of `options.zoomout_step` unless `refine` is False. The
-    penalty matters: on FAUST_r (docs/LAB_NOTES.md) the CPU model scored 16.9 with lstsq and
+    to `options.zoomout_k` in steps of `options.zoomout_step` (on `options.zoomout_samples`
+    spread vertices of each shape, which needs `Shape`s: their meshes) unless `refine` is
+    False. The penalty matters: on FAUST_r (docs/LAB_NOTES.md) the CPU model scored 16.9 with lstsq and
     6.1 with the resolvent mask at alpha = 1.
     """
     A = fmap.project(jnp.asarray(spec1.evecs_trans), feats1, k)
     B = fmap.project(jnp.asarray(spec2.evecs_trans), feats2, k)
+    count = options.zoomout_samples if refine else 0
+    if count and not (isinstance(spec1, Shape) and isinstance(spec2, Shape)):
+        raise InputError("eval.zoomout_samples needs prepared Shapes (their meshes), got "
+                         f"{type(spec1).__name__} and {type(spec2).__name__}")
+
+    def samples(a, b):
+        return zoomout_samples(a.mesh, b.mesh, count) if count else None
+
     C12, p2p, p2p_zo = match_projections(A, spec1, B, spec2, options,
-                                         options.zoomout_k if refine else None)
+                                         options.zoomout_k if refine else None,
+                                         samples=samples(spec1, spec2))
     if refine and options.bijective_steps:  # C21 from the same features, the other way
-        p2p_12_zo = match_projections(B, spec2, A, spec1, options, options.zoomout_k)[2]
+        p2p_12_zo = match_projections(B, spec2, A, spec1, options, options.zoomout_k,
+                                      samples=samples(spec2, spec1))[2]
         p2p_zo = refine_bijective(p2p_zo, p2p_12_zo, spec1, spec2, options.zoomout_k,
                                   options.bijective_steps)
     return C12, p2p, p2p_zo
@@ -250,10 +278,12 @@ def fmap_energy(A, spec1, B, spec2, options: EvalConfig = EvalConfig()) -> float
 
 
 def match_projections(A, spec1, B, spec2, options: EvalConfig = EvalConfig(),
-                      zoomout_k: int | None = None, zoomout_step: int | tuple | None = None):
+                      zoomout_k: int | None = None, zoomout_step: int | tuple | None = None,
+                      samples: tuple | None = None):
     """`match_features` from the projections A (k1, d), B (k2, d) of the two shapes'
     features: (C12 (k2, k1), p2p_21, p2p_21 after ZoomOut to `zoomout_k` or None), in
-    steps of `zoomout_step` (None: `options.zoomout_step`)."""
+    steps of `zoomout_step` (None: `options.zoomout_step`), between `samples` (as
+    `zoomout.zoomout` takes them: `zoomout_samples`; None: every vertex)."""
     k1, k2 = A.shape[0], B.shape[0]
     C12 = fmap.solve_penalised(A, B, jnp.asarray(spec1.evals[:k1]),
                                jnp.asarray(spec2.evals[:k2]), options.mask, options.alpha)
@@ -263,7 +293,7 @@ def match_projections(A, spec1, B, spec2, options: EvalConfig = EvalConfig(),
     if zoomout_k:
         step = options.zoomout_step if zoomout_step is None else zoomout_step
         p2p_zo = np.asarray(zoomout.zoomout(C12, e1, e2, jnp.asarray(spec2.evecs_trans),
-                                            zoomout_k, step)[1])
+                                            zoomout_k, step, samples)[1])
     return np.asarray(C12), p2p, p2p_zo
 
 
@@ -337,7 +367,6 @@ class PartialFrame:
 def frame_candidates(angles) -> list[np.ndarray]:
     """The turns (3, 3) `search_partial_frame` tries: the identity first, then ±a about x,
     y and z for each angle a (degrees, each in (0, 180]; ±180° counted once)."""
-    from fmapjax.errors import InputError
     from fmapjax.mesh import rotation_matrix
 
     try:

@@ -23,7 +23,7 @@ import dataclasses
 import numpy as np
 
 from fmapjax.geodesics import distances
-from fmapjax.mesh import Mesh, face_areas
+from fmapjax.mesh import Mesh, face_areas, farthest_vertices
 
 
 def vertex_normals(mesh: Mesh) -> np.ndarray:
@@ -51,19 +51,6 @@ def orientation_share(p2p_21: np.ndarray, mesh1: Mesh, mesh2: Mesh) -> float:
     area = face_areas(mesh2.vertices, mesh2.faces)
     kept, reversed_ = area[sign > 0].sum(), area[sign < 0].sum()
     return float(kept / max(kept + reversed_, 1e-300))
-
-
-def farthest_vertices(mesh: Mesh, count: int, start: int = 0) -> np.ndarray:
-    """(count,) vertex indices spread over the surface: farthest-point sampling in the
-    embedding, from vertex `start`."""
-    count = min(count, mesh.n_vertices)
-    x = mesh.vertices
-    idx = [start]
-    dist = np.full(len(x), np.inf)
-    for _ in range(count - 1):
-        dist = np.minimum(dist, ((x - x[idx[-1]]) ** 2).sum(1))
-        idx.append(int(dist.argmax()))
-    return np.array(idx)
 
 
 def distortion_of(mesh1: Mesh, mesh2: Mesh, samples: int = 100):

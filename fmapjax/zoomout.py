@@ -16,10 +16,12 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from fmapjax import programs
 from fmapjax.errors import InputError
-from fmapjax.fmap import check_finite, default_chunk, from_p2p, nn_query, pad_rows, unpad_rows
+from fmapjax.fmap import (check_finite, default_chunk, from_p2p, nn_query, pad_rows, to_p2p,
+                         unpad_rows)
 
 
 def sizes(k0: int, k_final: int, step) -> tuple[int, ...]:
@@ -61,13 +63,25 @@ def _zoomout(C12, evecs1, evecs2, evecs_trans2, n1, sizes, chunk):
 
 
 def zoomout(C12: jax.Array, evecs1: jax.Array, evecs2: jax.Array, evecs_trans2: jax.Array,
-            k_final: int, step=1) -> tuple[jax.Array, jax.Array]:
+            k_final: int, step=1, samples=None) -> tuple[jax.Array, jax.Array]:
     """Refine a square C12 (k0, k0) to (k_final, k_final) through `sizes(k0, k_final,
     step)`: step an int, or legs ((k1, s1), ...) as `sizes` reads them.
 
     evecs1 (n1, ≥k_final), evecs2 (n2, ≥k_final), evecs_trans2 (≥k_final, n2).
+    samples: None (every step over all vertices), or (idx1 (m1,), idx2 (m2,), mass2 (m2,)):
+    the steps between those rows of the two bases (vertices spread over each surface,
+    `mesh.spread_samples`; mass2 the area each sample of shape 2 stands for, so that the
+    maps integrate over the surface), and only the final p2p_21 over every vertex. A step
+    costs m1·m2 distances instead of n1·n2: on FAUST_r (5000 vertices) 2000 samples ran
+    about 4x faster at the same error (docs/RESULTS.md).
     Returns (C12 (k_final, k_final), p2p_21 (n2,), 0-based, from the final map).
     """
+    if samples is not None:
+        idx1, idx2, mass2 = (np.asarray(a) for a in samples)
+        e2 = np.asarray(evecs2)[idx2]
+        C12 = zoomout(C12, np.asarray(evecs1)[idx1], e2, (e2 * mass2[:, None]).T, k_final,
+                      step)[0]
+        return C12, to_p2p(C12, evecs1, evecs2)
     k0 = C12.shape[0]
     if C12.shape != (k0, k0):
         raise InputError(f"zoomout needs a square C12, got {C12.shape}")

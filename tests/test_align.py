@@ -174,7 +174,7 @@ def test_samples_integrate_over_the_surface_and_keep_the_vertex_count(tmp_path):
     v = shape.mesh.vertices
     owner = ((v[:, None] - v[at.idx][None]) ** 2).sum(-1).argmin(1)
     np.testing.assert_array_equal(at.counts, np.bincount(owner, minlength=300))
-    np.testing.assert_allclose(at.areas, np.bincount(owner, align.vertex_weights(shape.mesh),
+    np.testing.assert_allclose(at.areas, np.bincount(owner, M.vertex_weights(shape.mesh),
                                                      minlength=300))
     R = M.random_rotation(np.random.default_rng(1))
     turned = align.on_samples(prepare.turned(shape, R), 300)
@@ -188,7 +188,7 @@ def _with_feet(push: float):
     t = (x[:, 1] - x[:, 1].min()) / np.ptp(x[:, 1])
     x[t < 0.04, 2] += push
     shape = m.replace(vertices=x)
-    w = align.vertex_weights(shape)
+    w = M.vertex_weights(shape)
     toe = align.toe_offset(x - (w[:, None] * x).sum(0), w, np.array([0.0, 1, 0]),
                            np.array([0.0, 0, 1]))
     return shape, toe

@@ -17,7 +17,7 @@ def pair(limb_pair):
     sp1, sp2 = eigenpairs(m1, 60), eigenpairs(m2, 60)
     d1 = geodesics.distances(m1, np.arange(m1.n_vertices)).astype(np.float32)
     d2 = geodesics.distances(m2, np.arange(m2.n_vertices)).astype(np.float32)
-    return dict(sp1=sp1, sp2=sp2, gt=gt, d1=d1, d2=d2, n2=m2.n_vertices)
+    return dict(sp1=sp1, sp2=sp2, gt=gt, d1=d1, d2=d2, n2=m2.n_vertices, m1=m1, m2=m2)
 
 
 def err(pair, p2p):
@@ -123,6 +123,33 @@ def test_zoomout_legs_are_the_chained_refinements(pair):
     np.testing.assert_allclose(np.asarray(C), np.asarray(C_ref), atol=1e-6)
     assert not np.array_equal(np.asarray(p2p), np.asarray(zoomout.zoomout(C0, e1, e2, et2, 60,
                                                                           5)[1]))
+
+
+def test_zoomout_on_samples_is_zoomout_on_all_rows_when_sampling_all(pair):
+    # Steps between spread samples, the last map over every vertex: with every vertex as
+    # a sample (and its own mass) it is plain ZoomOut; with 600 of ~1500, within 15% of it
+    # (measured 3.04 against 2.93).
+    from fmapjax.pipeline import zoomout_samples
+
+    e1, e2, et2 = basis(pair, 60)
+    C0 = fmap.from_p2p(jnp.asarray(pair["gt"]), e1[:, :20], et2[:20])
+    C0 = C0 + jnp.asarray(np.random.default_rng(1).normal(scale=0.25, size=(20, 20)), jnp.float32)
+    C, p2p = zoomout.zoomout(C0, e1, e2, et2, 60, 4)
+    every = (np.arange(len(e1)), np.arange(len(e2)), pair["sp2"].mass)
+    C_all, p2p_all = zoomout.zoomout(C0, e1, e2, et2, 60, 4, every)
+    np.testing.assert_array_equal(np.asarray(p2p_all), np.asarray(p2p))
+    np.testing.assert_allclose(np.asarray(C_all), np.asarray(C), atol=1e-5)
+    samples = zoomout_samples(pair["m1"], pair["m2"], 600)
+    idx1, idx2, mass2 = samples
+    assert len(idx1) == len(idx2) == 600 and len(set(idx2)) == 600
+    assert abs(mass2.sum() - M.area(pair["m2"])) < 1e-9  # the samples' cells tile shape 2
+    C_s, p2p_s = zoomout.zoomout(C0, e1, e2, et2, 60, 4, samples)
+    assert C_s.shape == (60, 60) and p2p_s.shape == (pair["n2"],)
+    full, sampled = err(pair, p2p), err(pair, p2p_s)
+    assert sampled < 1.15 * full + 0.005, (sampled, full)
+    assert sampled < 0.75 * err(pair, fmap.to_p2p(C0, e1, e2))
+    assert zoomout_samples(pair["m1"], pair["m2"], 0) is None
+    assert zoomout_samples(pair["m1"], pair["m2"], 5000) is None  # no mesh that large
 
 
 def test_losses_zero_on_isometry_positive_on_random(pair, rng):
