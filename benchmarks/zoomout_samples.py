@@ -2,16 +2,19 @@
 
     python benchmarks/zoomout_samples.py [--model faust_cpu] [--dataset FAUST_r]
                                          [--pairs 40] [--seed 1] [--samples 0 1500 2000 3000]
+                                         [--step '[[40, 1], [60, 2], [110, 10]]']
 
 Seeded test pairs in the alignment files' frames (Table 1's path), one learned C12 per pair
 (the model's fmap solve), then ZoomOut to the model's `zoomout_k` in its `zoomout_step`
-with its steps between N farthest-point samples of each shape and only the final map over
-every vertex (`zoomout.zoomout`; N = 0: every step over every vertex, ZoomOut as
-published). Prints each pair's error and, per N, the mean error and the median seconds
-of the ZoomOut (the first pair, which compiles, left out).
+(or --step, JSON: an int or legs) with its steps between N farthest-point samples of each
+shape and only the final map over every vertex (`zoomout.zoomout`; N = 0: every step over
+every vertex, ZoomOut as published). Prints each pair's error and, per N, the mean error
+and the median seconds of the ZoomOut, sampling included (the first pair, which
+compiles, left out).
 """
 import argparse
 import dataclasses
+import json
 import statistics
 import sys
 import time
@@ -32,6 +35,7 @@ ap.add_argument("--dataset", default=None, help="default: the model's")
 ap.add_argument("--pairs", type=int, default=40)
 ap.add_argument("--seed", type=int, default=1)
 ap.add_argument("--samples", type=int, nargs="+", default=[0, 1500, 2000, 3000])
+ap.add_argument("--step", type=json.loads, default=None, help="default: the model's zoomout_step")
 args = ap.parse_args()
 print(f"benchmarks/zoomout_samples.py {' '.join(sys.argv[1:])}; {common.machine()}")
 
@@ -44,6 +48,8 @@ feats = {s.name: model.features(s) for s in test.shapes}
 errors = {n: [] for n in args.samples}
 seconds = {n: [] for n in args.samples}
 k = cfg.data.k
+step = ev.zoomout_step if args.step is None else (
+    args.step if isinstance(args.step, int) else tuple(map(tuple, args.step)))
 for s1, s2 in test.pairs:
     A = fmap.project(jnp.asarray(s1.evecs_trans), feats[s1.name], k)
     B = fmap.project(jnp.asarray(s2.evecs_trans), feats[s2.name], k)
@@ -53,7 +59,7 @@ for s1, s2 in test.pairs:
     for n in args.samples:
         t = time.perf_counter()
         samples = zoomout_samples(s1.mesh, s2.mesh, n) if n else None
-        p2p = np.asarray(zoomout.zoomout(C12, e1, e2, et2, ev.zoomout_k, ev.zoomout_step,
+        p2p = np.asarray(zoomout.zoomout(C12, e1, e2, et2, ev.zoomout_k, step,
                                          samples)[1])
         seconds[n].append(time.perf_counter() - t)
         errors[n].append(float(evaluate.geodesic_errors(

@@ -23,6 +23,14 @@ from fmapjax import programs
 from fmapjax.errors import InputError
 
 
+def on_device(x) -> jax.Array:
+    """`x` (a NumPy or JAX array) as a JAX array, float64 as float32 unless x64 is on. By
+    `jax.device_put`, not `jnp.asarray`: for a NumPy array jax 0.10's asarray runs a compiled
+    identity (`lax.stage`) per shape and dtype, which a new process compiles or loads from
+    the cache (25-60 ms each, 23 of them in one `fmapjax match`); device_put only copies."""
+    return jax.device_put(x)
+
+
 def check_finite(name: str, x) -> None:
     """Raise on NaN/inf in a concrete array; tracers (inside jit/grad) pass unchecked."""
     if isinstance(x, jax.core.Tracer):
@@ -43,7 +51,12 @@ def project(evecs_trans: jax.Array, feats: jax.Array, k: int | None = None) -> j
         raise InputError(f"evecs_trans has {evecs_trans.shape[1]} points but feats has "
                          f"{feats.shape[0]}")
     check_finite("feats", feats)
-    return evecs_trans[:kk] @ feats
+    return _project(evecs_trans, feats, kk)
+
+
+@programs.kept(static_argnums=2)  # one program, not an eager slice and an eager product
+def _project(evecs_trans, feats, k):
+    return evecs_trans[:k] @ feats
 
 
 def _check_pair(A, B):
@@ -238,7 +251,7 @@ def pad_rows(a, axis: int = 0) -> jax.Array:
     widths[axis] = (0, extra)
     if isinstance(a, jax.core.Tracer):
         return jnp.pad(a, widths)
-    return jnp.asarray(np.pad(np.asarray(a), widths) if extra else a)
+    return on_device(np.pad(np.asarray(a), widths) if extra else a)
 
 
 def unpad_rows(a, n: int) -> jax.Array:
@@ -246,7 +259,7 @@ def unpad_rows(a, n: int) -> jax.Array:
     compile a program for each n)."""
     if isinstance(a, jax.core.Tracer) or a.shape[0] == n:
         return a[:n]
-    return jnp.asarray(np.asarray(a)[:n])
+    return on_device(np.asarray(a)[:n])
 
 
 @programs.kept(static_argnames="chunk")

@@ -178,7 +178,7 @@ def match_axiomatic(mesh1: Mesh, mesh2: Mesh, config: AxiomaticConfig = Axiomati
     t1, t2 = shape_terms(mesh1, s1, config), shape_terms(mesh2, s2, config)
     C12 = fit_terms(t1, s1, t2, s2, config)
     C21 = fit_terms(t2, s2, t1, s1, config) if refine and config.bijective_steps else None
-    evecs1, evecs2 = jnp.asarray(s1.evecs), jnp.asarray(s2.evecs)
+    evecs1, evecs2 = fmap.on_device(s1.evecs), fmap.on_device(s2.evecs)
     p2p_21 = fmap.to_p2p(C12, evecs1, evecs2).block_until_ready()
     t["fit"] = time.perf_counter() - t0
 
@@ -186,16 +186,16 @@ def match_axiomatic(mesh1: Mesh, mesh2: Mesh, config: AxiomaticConfig = Axiomati
     if refine:
         t0 = time.perf_counter()
         C12_zo, p2p_21_zo = zoomout.zoomout(
-            C12, evecs1, evecs2, jnp.asarray(s2.evecs_trans), config.zoomout_k,
+            C12, evecs1, evecs2, fmap.on_device(s2.evecs_trans), config.zoomout_k,
             config.zoomout_step, zoomout_samples(mesh1, mesh2, config.zoomout_samples))
         if C21 is not None:
             p2p_12_zo = zoomout.zoomout(
-                C21, evecs2, evecs1, jnp.asarray(s1.evecs_trans), config.zoomout_k,
+                C21, evecs2, evecs1, fmap.on_device(s1.evecs_trans), config.zoomout_k,
                 config.zoomout_step, zoomout_samples(mesh2, mesh1, config.zoomout_samples))[1]
             p2p_21_zo = refine_bijective(p2p_21_zo, p2p_12_zo, s1, s2, config.zoomout_k,
                                          config.bijective_steps)
-            C12_zo = fmap.from_p2p(jnp.asarray(p2p_21_zo), evecs1[:, :config.zoomout_k],
-                                   jnp.asarray(s2.evecs_trans[:config.zoomout_k]))
+            C12_zo = fmap.from_p2p(fmap.on_device(p2p_21_zo), evecs1[:, :config.zoomout_k],
+                                   fmap.on_device(s2.evecs_trans[:config.zoomout_k]))
         p2p_21_zo = np.asarray(p2p_21_zo)
         C12_zo = np.asarray(C12_zo)
         t["zoomout"] = time.perf_counter() - t0
@@ -220,8 +220,14 @@ def sampled_projection(net_config, params, shape: Shape, k: int, n_points: int =
              for r in range(samples)]
     xyz = np.stack([x for x, _ in draws])  # (samples, n_points, 3): one network call
     evecs_trans = np.stack([e[:k] for _, e in draws])  # (samples, k, n_points)
-    F = features(net_config, params, jnp.asarray(xyz))
-    return jnp.einsum("skn,snd->kd", jnp.asarray(evecs_trans), F) / samples
+    F = features(net_config, params, fmap.on_device(xyz))
+    return _mean_projection(fmap.on_device(evecs_trans), F)
+
+
+@programs.kept  # kept: eager ops would each load a program of their own in a new process
+def _mean_projection(evecs_trans, F):
+    """(k, d) mean over draws s of evecs_trans[s] (k, n) @ F[s] (n, d)."""
+    return jnp.einsum("skn,snd->kd", evecs_trans, F) / evecs_trans.shape[0]
 
 
 def match_features(feats1, spec1, feats2, spec2, k: int, options: EvalConfig = EvalConfig(),
@@ -231,17 +237,15 @@ def match_features(feats1, spec1, feats2, spec2, k: int, options: EvalConfig = E
     (≥k,), evecs (n, ≥k, or ≥options.zoomout_k to refine), evecs_trans (same, n)).
 
     C12 by `fmap.solve_penalised(options.mask, options.alpha)` ('none': plain lstsq); ZoomOut
-    to `options.zoomout_k` in steps of `options.zoomout_step` (on `options.zoomout_samples`
-    spread vertices of each shape, which needs `Shape`s: their meshes) unless `refine` is
-    False. The penalty matters: on FAUST_r (docs/LAB_NOTES.md) the CPU model scored 16.9 with lstsq and
+    to `options.zoomout_k` in steps of `options.zoomout_step` (between
+    `options.zoomout_samples` spread vertices of each shape where both are `Shape`s, whose
+    meshes place them; between all vertices for `Spectrum`s) unless `refine` is False. The penalty matters: on FAUST_r (docs/LAB_NOTES.md) the CPU model scored 16.9 with lstsq and
     6.1 with the resolvent mask at alpha = 1.
     """
-    A = fmap.project(jnp.asarray(spec1.evecs_trans), feats1, k)
-    B = fmap.project(jnp.asarray(spec2.evecs_trans), feats2, k)
-    count = options.zoomout_samples if refine else 0
-    if count and not (isinstance(spec1, Shape) and isinstance(spec2, Shape)):
-        raise InputError("eval.zoomout_samples needs prepared Shapes (their meshes), got "
-                         f"{type(spec1).__name__} and {type(spec2).__name__}")
+    A = fmap.project(fmap.on_device(spec1.evecs_trans), feats1, k)
+    B = fmap.project(fmap.on_device(spec2.evecs_trans), feats2, k)
+    meshes = isinstance(spec1, Shape) and isinstance(spec2, Shape)
+    count = options.zoomout_samples if refine and meshes else 0
 
     def samples(a, b):
         return zoomout_samples(a.mesh, b.mesh, count) if count else None
@@ -262,19 +266,24 @@ def refine_bijective(p2p_21, p2p_12, spec1, spec2, k: int, steps: int) -> np.nda
     0-based and ZoomOut's results each way; spec1, spec2: `Spectrum`s or `Shape`s with at
     least k eigenpairs."""
     return np.asarray(zoomout.bijective(
-        p2p_21, p2p_12, jnp.asarray(spec1.evecs[:, :k]), jnp.asarray(spec2.evecs[:, :k]),
-        jnp.asarray(spec1.evecs_trans[:k]), jnp.asarray(spec2.evecs_trans[:k]), steps)[0])
+        p2p_21, p2p_12, fmap.on_device(spec1.evecs[:, :k]), fmap.on_device(spec2.evecs[:, :k]),
+        fmap.on_device(spec1.evecs_trans[:k]), fmap.on_device(spec2.evecs_trans[:k]), steps)[0])
 
 
 def fmap_energy(A, spec1, B, spec2, options: EvalConfig = EvalConfig()) -> float:
     """The unsupervised energy E1 + E2 + E3 (`losses.pair_loss`) of the pair's maps C12
     and C21, each solved from the projections A (k, d), B (k, d) as `match_projections`
     solves them."""
+    k = A.shape[0]
+    return float(_energy(A, B, fmap.on_device(spec1.evals[:k]), fmap.on_device(spec2.evals[:k]),
+                         solver=options.mask, alpha=options.alpha))
+
+
+@programs.kept(static_argnames=("solver", "alpha"))  # one program, not ~14 eager ones
+def _energy(A, B, evals1, evals2, solver, alpha):
     from fmapjax.losses import pair_loss
 
-    k = A.shape[0]
-    return float(pair_loss(A, B, jnp.asarray(spec1.evals[:k]), jnp.asarray(spec2.evals[:k]),
-                           solver=options.mask, alpha=options.alpha)[0])
+    return pair_loss(A, B, evals1, evals2, solver=solver, alpha=alpha)[0]
 
 
 def match_projections(A, spec1, B, spec2, options: EvalConfig = EvalConfig(),
@@ -285,14 +294,14 @@ def match_projections(A, spec1, B, spec2, options: EvalConfig = EvalConfig(),
     steps of `zoomout_step` (None: `options.zoomout_step`), between `samples` (as
     `zoomout.zoomout` takes them: `zoomout_samples`; None: every vertex)."""
     k1, k2 = A.shape[0], B.shape[0]
-    C12 = fmap.solve_penalised(A, B, jnp.asarray(spec1.evals[:k1]),
-                               jnp.asarray(spec2.evals[:k2]), options.mask, options.alpha)
-    e1, e2 = jnp.asarray(spec1.evecs), jnp.asarray(spec2.evecs)
+    C12 = fmap.solve_penalised(A, B, fmap.on_device(spec1.evals[:k1]),
+                               fmap.on_device(spec2.evals[:k2]), options.mask, options.alpha)
+    e1, e2 = fmap.on_device(spec1.evecs), fmap.on_device(spec2.evecs)
     p2p = np.asarray(fmap.to_p2p(C12, e1, e2))
     p2p_zo = None
     if zoomout_k:
         step = options.zoomout_step if zoomout_step is None else zoomout_step
-        p2p_zo = np.asarray(zoomout.zoomout(C12, e1, e2, jnp.asarray(spec2.evecs_trans),
+        p2p_zo = np.asarray(zoomout.zoomout(C12, e1, e2, fmap.on_device(spec2.evecs_trans),
                                             zoomout_k, step, samples)[1])
     return np.asarray(C12), p2p, p2p_zo
 
@@ -310,22 +319,22 @@ def match_partial(feats_full, feats_partial, pair: PartialPair, k: int,
     rank (`partial.zoomout`) to `options.zoomout_k` full eigenfunctions in steps of
     `options.zoomout_step`."""
     full, part = pair.full, pair.partial
-    B = fmap.project(jnp.asarray(full.evecs_trans), feats_full, k)
-    A = fmap.project(jnp.asarray(part.evecs_trans), feats_partial, pair.rank)
+    B = fmap.project(fmap.on_device(full.evecs_trans), feats_full, k)
+    A = fmap.project(fmap.on_device(part.evecs_trans), feats_partial, pair.rank)
     if options.mask == "none":
         C12 = partial.solve(A, B, ridge=ridge)
     else:
-        C12 = partial.solve_penalised(A, B, jnp.asarray(full.evals[:k]),
-                                      jnp.asarray(part.evals[:pair.rank]), options.mask,
+        C12 = partial.solve_penalised(A, B, fmap.on_device(full.evals[:k]),
+                                      fmap.on_device(part.evals[:pair.rank]), options.mask,
                                       options.alpha)
-    e1, e2 = jnp.asarray(full.evecs), jnp.asarray(part.evecs)
+    e1, e2 = fmap.on_device(full.evecs), fmap.on_device(part.evecs)
     p2p = np.asarray(partial.to_p2p(C12, e1, e2))
     p2p_zo = None
     if refine:
         schedule = partial.zoomout_schedule(part.evals, full.evals, k, options.zoomout_k,
                                             options.zoomout_step)
         schedule = ((k, pair.rank),) + schedule[1:]  # starts where C12 is
-        p2p_zo = np.asarray(partial.zoomout(C12, e1, e2, jnp.asarray(part.evecs_trans),
+        p2p_zo = np.asarray(partial.zoomout(C12, e1, e2, fmap.on_device(part.evecs_trans),
                                             schedule)[1])
     return np.asarray(C12), p2p, p2p_zo
 

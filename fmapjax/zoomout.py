@@ -20,8 +20,8 @@ import numpy as np
 
 from fmapjax import programs
 from fmapjax.errors import InputError
-from fmapjax.fmap import (check_finite, default_chunk, from_p2p, nn_query, pad_rows, to_p2p,
-                         unpad_rows)
+from fmapjax.fmap import (check_finite, default_chunk, from_p2p, nn_query, on_device, pad_rows,
+                         to_p2p, unpad_rows)
 
 
 def sizes(k0: int, k_final: int, step) -> tuple[int, ...]:
@@ -128,7 +128,7 @@ def bijective(p2p_21: jax.Array, p2p_12: jax.Array, evecs1: jax.Array, evecs2: j
                          f"{evecs2.shape[1]}, {evecs_trans1.shape[0]}, {evecs_trans2.shape[0]}")
     if iterations < 1 or weight < 0:
         raise InputError(f"need iterations ≥ 1 and weight ≥ 0, got {iterations}, {weight}")
-    return _bijective(jnp.asarray(p2p_21), jnp.asarray(p2p_12), evecs1, evecs2, evecs_trans1,
+    return _bijective(on_device(p2p_21), on_device(p2p_12), evecs1, evecs2, evecs_trans1,
                       evecs_trans2, jnp.sqrt(jnp.float32(weight)), iterations=iterations,
                       chunk1=default_chunk(evecs1.shape[0]),
                       chunk2=default_chunk(evecs2.shape[0]))

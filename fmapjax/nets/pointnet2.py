@@ -22,6 +22,7 @@ import numpy as np
 from fmapjax import programs
 from fmapjax.config import PointNet2Config
 from fmapjax.errors import InputError
+from fmapjax.fmap import on_device
 
 
 # --------------------------------------------------------------------------------------
@@ -463,8 +464,8 @@ def learned_features(config: PointNet2Config, params, xyz: np.ndarray, orders: i
     perms = np.stack([np.random.default_rng([seed, r]).permutation(len(xyz))
                       for r in range(orders)])
     inverse = np.argsort(perms, axis=1)  # point i sits at inverse[r, i] of order r's input
-    f = features(config, params, jnp.asarray(xyz[perms]))  # (orders, n, d), one call
-    return jnp.take_along_axis(f, jnp.asarray(inverse)[:, :, None], axis=1).mean(0)
+    f = features(config, params, on_device(xyz[perms]))  # (orders, n, d), one call
+    return jnp.take_along_axis(f, on_device(inverse)[:, :, None], axis=1).mean(0)
 
 
 def surface_features(config: PointNet2Config, params, xyz: np.ndarray, faces: np.ndarray,
@@ -485,7 +486,7 @@ def surface_features(config: PointNet2Config, params, xyz: np.ndarray, faces: np
     xyz = np.asarray(xyz, np.float64)
     clouds = np.stack([sample_surface(xyz, faces, n_points, np.random.default_rng([seed, r]))
                        for r in range(samples)])
-    f = np.asarray(features(config, params, jnp.asarray(clouds, jnp.float32)))  # one call
+    f = np.asarray(features(config, params, on_device(np.asarray(clouds, np.float32))))  # one call
     total = 0.0
     for points, f_r in zip(clouds, f):
         dist, idx = cKDTree(points).query(xyz, k=3)
@@ -493,4 +494,4 @@ def surface_features(config: PointNet2Config, params, xyz: np.ndarray, faces: np
         w = (w / w.sum(1, keepdims=True)).astype(np.float32)
         # in NumPy: as JAX ops each mesh size would compile its own small programs
         total = total + np.einsum("nkd,nk->nd", f_r[idx], w)
-    return jnp.asarray(total / samples)
+    return on_device(total / samples)
