@@ -1,6 +1,6 @@
 """The time of `fmapjax match` from the command line against pyFM's pipeline, side by side.
 
-    python benchmarks/match_speed.py [--pairs 80:81 82:83 84:85] [--many 20]
+    python benchmarks/match_speed.py [--pairs 80:81 82:83 84:85] [--repeats 1] [--many 20]
                                      [--pyfm-python ../venv-pyfm/bin/python]
 
 One process per pair, as a user's script runs them, alternating fmapjax and pyFM on each
@@ -12,7 +12,9 @@ FAUST_r pair (5000 vertices each), both with the machine's default threads:
   second use of the command finds);
 - pyFM 1.3.1 (`pyfm_runner.py`, its README Quickstart: 150 eigenpairs, WKS, fit, ZoomOut
   30 -> 110), in its own venv.
-Wall times of the whole process; the stages from each tool's own report. Then --many
+Wall times of the whole process; the stages from each tool's own report; --repeats times
+over the pairs (the machine's own noise moves a single run by ±20%), reported as the
+medians of the runs and the median of their ratios. Then --many
 seeded test pairs in one process each: `fmapjax match --pairs FILE` and pyfm_runner.py
 with every pair (it keeps each processed mesh, as fmapjax keeps spectra).
 """
@@ -34,6 +36,7 @@ import common  # noqa: E402
 here = Path(__file__).resolve().parent
 ap = argparse.ArgumentParser()
 ap.add_argument("--pairs", nargs="+", default=["80:81", "82:83", "84:85"])
+ap.add_argument("--repeats", type=int, default=1, help="runs of each pair, alternating")
 ap.add_argument("--many", type=int, default=20, help="pairs matched in one process (0: skip)")
 ap.add_argument("--pyfm-python", default=str(here.parents[1] / "venv-pyfm" / "bin" / "python"))
 args = ap.parse_args()
@@ -81,7 +84,7 @@ with tempfile.TemporaryDirectory() as tmp:
     run([fmapjax_exe, "--cache-dir", str(warm), "match", off(98), off(99), "--out",
          str(tmp / "w")])  # keeps the compiled programs; another pair, so no spectra reused
     rows = []
-    for n, pair in enumerate(args.pairs):
+    for n, pair in enumerate(args.pairs * args.repeats):
         i, j = map(int, pair.split(":"))
         cache = tmp / f"cache{n}"
         keep_warm(warm, cache)
@@ -99,8 +102,9 @@ with tempfile.TemporaryDirectory() as tmp:
               + f"); ratio {fj_wall / py_wall:.2f}", flush=True)
     fj = statistics.median(r["fmapjax"] for r in rows)
     py = statistics.median(r["pyfm"] for r in rows)
+    ratio = statistics.median(r["fmapjax"] / r["pyfm"] for r in rows)
     print(f"\none process per pair, median of {len(rows)}: fmapjax {fj:.1f} s, pyFM {py:.1f} s, "
-          f"ratio {fj / py:.2f}")
+          f"ratio {fj / py:.2f}; median ratio of a run {ratio:.2f}")
 
     if args.many:
         import numpy as np

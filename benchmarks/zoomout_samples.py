@@ -1,10 +1,12 @@
 """ZoomOut's steps between spread samples (`eval.zoomout_samples`) against every vertex.
 
     python benchmarks/zoomout_samples.py [--model faust_cpu] [--dataset FAUST_r]
-                                         [--pairs 40] [--seed 1] [--samples 0 1500 2000 3000]
+                                         [--split test] [--pairs 40] [--seed 1]
+                                         [--samples 0 1500 2000 3000]
                                          [--step '[[40, 1], [60, 2], [110, 10]]']
 
-Seeded test pairs in the alignment files' frames (Table 1's path), one learned C12 per pair
+Seeded pairs of a split (test, or train to choose a setting away from the test pairs) in
+the alignment files' frames (Table 1's path), one learned C12 per pair
 (the model's fmap solve), then ZoomOut to the model's `zoomout_k` in its `zoomout_step`
 (or --step, JSON: an int or legs) with its steps between N farthest-point samples of each
 shape and only the final map over every vertex (`zoomout.zoomout`; N = 0: every step over
@@ -32,6 +34,7 @@ from fmapjax.pipeline import zoomout_samples  # noqa: E402
 ap = argparse.ArgumentParser()
 ap.add_argument("--model", default=None, help="a saved model or run (default: the shipped one)")
 ap.add_argument("--dataset", default=None, help="default: the model's")
+ap.add_argument("--split", default="test")
 ap.add_argument("--pairs", type=int, default=40)
 ap.add_argument("--seed", type=int, default=1)
 ap.add_argument("--samples", type=int, nargs="+", default=[0, 1500, 2000, 3000])
@@ -42,7 +45,7 @@ print(f"benchmarks/zoomout_samples.py {' '.join(sys.argv[1:])}; {common.machine(
 model = M.load(args.model)
 cfg, ev = model.config, model.config.eval
 data = dataclasses.replace(cfg.inference_data(), dataset=args.dataset or cfg.data.dataset)
-test = evaluate.test_pairs(data, "test", args.pairs, args.seed, common.data_root(),
+test = evaluate.test_pairs(data, args.split, args.pairs, args.seed, common.data_root(),
                            common.cache_dir())
 feats = {s.name: model.features(s) for s in test.shapes}
 errors = {n: [] for n in args.samples}
