@@ -6,7 +6,8 @@ evecs1[:, :k] C12ᵀ, and C12 = evecs_trans2[:k'] evecs1[p2p_21, :k'], with k' t
 `sizes(k0, k_final, step)`. One `jit` per (bucket of n1, bucket of n2, k0, sizes): the
 rows are padded to `fmap.bucket` sizes (padded rows of shape 1 are never matched, those of
 shape 2 carry no mass), and the loop is unrolled over the static sizes, so each step runs
-at its own k without masking.
+at its own k without masking. Given `samples` (spread vertices of each shape), the steps
+run between those rows and only the final map over every vertex.
 
 `bijective`: both point maps, p2p_21 and p2p_12, refined together at one size, each
 asked to agree with its own functional map and with the inverse of the other's.
