@@ -124,7 +124,8 @@ class EvalConfig:
     `zoomout.sizes`), the steps between `zoomout_samples` vertices spread over each shape
     and only the last map over all (0: every step over all; `zoomout.zoomout`), then
     `bijective_steps` of `zoomout.bijective` with the map solved the other way from the
-    same features (0: none; full shapes only). Partial models only, `frame_angles`: degrees of the turns about x, y and z that
+    same features (0: none; full shapes only). Partial models only, `frame_angles`: degrees
+    of the turns about x, y and z that
     `pipeline.search_partial_frame` tries on the partial shape's network input, keeping the
     frame whose refined map is least distorted (empty: the input as it is); `frame_any`:
     before those, the 24 turns that take the axes onto axes (`pipeline.axis_turns`), for an

@@ -239,7 +239,8 @@ def match_features(feats1, spec1, feats2, spec2, k: int, options: EvalConfig = E
     C12 by `fmap.solve_penalised(options.mask, options.alpha)` ('none': plain lstsq); ZoomOut
     to `options.zoomout_k` in steps of `options.zoomout_step` (between
     `options.zoomout_samples` spread vertices of each shape where both are `Shape`s, whose
-    meshes place them; between all vertices for `Spectrum`s) unless `refine` is False. The penalty matters: on FAUST_r (docs/LAB_NOTES.md) the CPU model scored 16.9 with lstsq and
+    meshes place them; between all vertices for `Spectrum`s) unless `refine` is False. The
+    penalty matters: on FAUST_r (docs/LAB_NOTES.md) the CPU model scored 16.9 with lstsq and
     6.1 with the resolvent mask at alpha = 1.
     """
     A = fmap.project(fmap.on_device(spec1.evecs_trans), feats1, k)

@@ -74,7 +74,7 @@ def zoomout(C12: jax.Array, evecs1: jax.Array, evecs2: jax.Array, evecs_trans2: 
     `mesh.spread_samples`; mass2 the area each sample of shape 2 stands for, so that the
     maps integrate over the surface), and only the final p2p_21 over every vertex. A step
     costs m1·m2 distances instead of n1·n2: on FAUST_r (5000 vertices) 2000 samples ran
-    about 4x faster at the same error (docs/RESULTS.md).
+    about 3x faster at the same error (docs/RESULTS.md).
     Returns (C12 (k_final, k_final), p2p_21 (n2,), 0-based, from the final map).
     """
     if samples is not None:
