@@ -512,8 +512,8 @@ def build_parser() -> argparse.ArgumentParser:
                    choices=["auto", "learned", "axiomatic", "partial"],
                    help="auto (the default for full shapes): with a model (given or shipped), "
                         "both the learned and the axiomatic map, keeping the better by an "
-                        "intrinsic score (orientation kept, geodesic distortion; "
-                        "fmapjax.quality); without one, axiomatic. With --partial: partial "
+                        "intrinsic score (orientation kept, then the functional map's "
+                        "orthogonality; fmapjax.quality); without one, axiomatic. With --partial: partial "
                         "(the default), the partial models' map; auto also runs the "
                         "full-shape matcher when TGT has at least half of SRC's area and "
                         "keeps the better map by the same score")

@@ -38,6 +38,13 @@ METHODS = ("auto", "learned", "axiomatic")
 # was right (4.57; its half turn, 53.4, keeps more orientation but distorts more)
 # (docs/RESULTS.md).
 HALF_TURN_CHECK_BELOW = 0.15
+# The default chooses between its learned and axiomatic maps by the orthogonality of each
+# map's functional map (`quality.fmap_orthogonality`) among those that keep orientation,
+# not by their geodesic distortion, whose near ties kept axiomatic maps 5–17 worse. Chosen
+# on training pairs through the CLI's path (SCAPE_a's, which the FAUST_r model never saw,
+# 15.62 → 14.84; FAUST_r's 4.97 → 5.00), then held out: FAUST_r's 40 test pairs 2.02 →
+# 2.00, F on SCAPE_a's 20 12.59 → 11.03 (docs/RESULTS.md).
+CHOOSE_BY = "orthogonality"
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -275,7 +282,8 @@ def match(src, tgt, method: str = "auto", model=None, align_inputs: bool = True,
 
     src, tgt: `Mesh`es in their files' rows (as `read_mesh` gives) or mesh file paths.
     method: 'auto' (with a model: both the learned and the axiomatic map, the better kept
-    by `quality.choose`, which needs no ground truth; without one: axiomatic), 'learned' or
+    by `quality.choose` by `CHOOSE_BY`, which needs no ground truth; without one:
+    axiomatic), 'learned' or
     'axiomatic'. model: a `Model`, a run or saved-model folder, or None (the shipped
     model). align_inputs: False trusts the given frames (learned method); rotation_src /
     rotation_tgt set a frame by hand. zoomout: refine (default). cache_dir: where spectra
@@ -321,11 +329,14 @@ def match(src, tgt, method: str = "auto", model=None, align_inputs: bool = True,
             scores = {"learned": learned.score or quality.score(candidates["learned"],
                                                                 shown_src, shown_tgt),
                       "axiomatic": quality.score(axiomatic.best, shown_src, shown_tgt)}
-            method = quality.choose(scores)
+            scores = {n: dataclasses.replace(sc, orthogonality=quality.fmap_orthogonality(
+                          candidates[n], learned.s1.evecs, learned.s2.evecs_trans))
+                      for n, sc in scores.items()}
+            method = quality.choose(scores, by=CHOOSE_BY)
             seconds["choose"] = time.perf_counter() - t1
             say("  " + "; ".join(f"{n}: orientation kept {sc.orientation:.2f}, distortion "
-                                 f"{sc.distortion:.3f}" for n, sc in scores.items())
-                + f" -> {method}")
+                                 f"{sc.distortion:.3f}, orthogonality {sc.orthogonality:.3f}"
+                                 for n, sc in scores.items()) + f" -> {method}")
             if method == "axiomatic":
                 fitted, refined, C12 = axiomatic.p2p_21, axiomatic.p2p_21_zo, axiomatic.C12
     best = fitted if refined is None else refined

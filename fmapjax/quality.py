@@ -11,8 +11,13 @@ Used where several candidate maps exist for one pair (the learned and the axioma
 - `geodesic_distortion`: the mean relative change of geodesic distances between sample
   points under the map. A map right on part of the shape and wrong on the rest (legs
   swapped, a limb sent to another) distorts distances between the parts.
+- `fmap_orthogonality` (full shapes): how far the map's functional map in the first
+  eigenfunctions is from orthogonal; 0 for an area-preserving bijection. A map that
+  piles part of one shape onto another part moves area and is far from it.
 
-`choose` keeps the candidate of lowest distortion among those that keep orientation.
+`choose` keeps the candidate of lowest distortion (or, `by="orthogonality"`, of the
+lowest orthogonality residual: `fmapjax.matching`'s full-shape chooser) among those that
+keep orientation.
 Conventions: p2p_21 (n2,) 0-based, vertex of shape 1 for each vertex of shape 2.
 """
 
@@ -78,12 +83,24 @@ def geodesic_distortion(p2p_21: np.ndarray, mesh1: Mesh, mesh2: Mesh,
     return distortion_of(mesh1, mesh2, samples)(p2p_21)
 
 
+def fmap_orthogonality(p2p_21: np.ndarray, evecs1: np.ndarray, evecs_trans2: np.ndarray,
+                       k: int = 20) -> float:
+    """‖CᵀC − I‖²_F / k for C = Φ2⁺ Φ1[p2p_21] (k, k), the functional map of p2p_21 in the
+    first k eigenfunctions: evecs1 (n1, ≥k) of shape 1, evecs_trans2 (≥k, n2) = Φ2ᵀ M2 of
+    shape 2 (both unit area). 0 where the map preserves area; it grows as the map moves
+    area (many vertices of shape 2 sent to a small part of shape 1)."""
+    C = evecs_trans2[:k] @ evecs1[np.asarray(p2p_21, dtype=np.int64), :k]
+    return float(np.sum((C.T @ C - np.eye(k)) ** 2) / k)
+
+
 @dataclasses.dataclass(frozen=True)
 class Score:
-    """The chooser's reading of one candidate map."""
+    """The chooser's reading of one candidate map (orthogonality: `fmap_orthogonality`,
+    where the chooser reads it; None elsewhere)."""
 
     orientation: float
     distortion: float
+    orthogonality: float | None = None
 
     @property
     def keeps_orientation(self) -> bool:
@@ -100,9 +117,11 @@ def score(p2p_21: np.ndarray, mesh1: Mesh, mesh2: Mesh, samples: int = 100) -> S
     return scorer(mesh1, mesh2, samples)(p2p_21)
 
 
-def choose(scores: dict[str, Score]) -> str:
+def choose(scores: dict[str, Score], by: str = "distortion") -> str:
     """The name of the chosen candidate among {name: `score` of its map p2p_21}: the lowest
-    distortion among the candidates that keep orientation (all if none does). Ties go to
-    the first named."""
+    `by` ('distortion' or 'orthogonality', which every score must then hold) among the
+    candidates that keep orientation (all if none does). Ties go to the first named."""
+    if by not in ("distortion", "orthogonality"):
+        raise ValueError(f"by={by!r}: use 'distortion' or 'orthogonality'")
     pool = [n for n in scores if scores[n].keeps_orientation] or list(scores)
-    return min(pool, key=lambda n: scores[n].distortion)
+    return min(pool, key=lambda n: getattr(scores[n], by))

@@ -51,3 +51,27 @@ def test_distortion_of_a_shape_in_pieces_counts_pairs_within_a_piece_only():
     shifted = np.concatenate([np.arange(s.n_vertices),
                               np.random.default_rng(0).permutation(s.n_vertices)])
     assert quality.geodesic_distortion(shifted, s, two) > 0.05
+
+
+def test_orthogonality_is_zero_for_the_true_map_and_grows_when_a_map_piles_up_area(limb_pair):
+    # The limb's true map between two triangulations moves no area: its functional map in
+    # the first 20 eigenfunctions is near orthogonal. Sending the lower half of TGT onto the
+    # upper half of SRC (each lower vertex to the true image of an upper one) piles the
+    # area of the whole limb onto half of it, and the residual grows by far; the chooser
+    # by orthogonality keeps the true map, named second.
+    from fmapjax.spectral import eigenpairs
+
+    s1, s2, gt = limb_pair
+    m1, m2 = M.normalise(s1.mesh), M.normalise(s2.mesh)
+    e1, e2 = eigenpairs(m1, 20), eigenpairs(m2, 20)
+    assert quality.fmap_orthogonality(np.arange(m1.n_vertices), e1.evecs, e1.evecs_trans) < 1e-9
+    good = quality.fmap_orthogonality(gt, e1.evecs, e2.evecs_trans)
+    y = m2.vertices[:, 1]
+    lower, upper = np.flatnonzero(y < np.median(y)), np.flatnonzero(y >= np.median(y))
+    piled = gt.copy()
+    piled[lower] = gt[upper[cKDTree(y[upper, None]).query(2 * np.median(y) - y[lower, None])[1]]]
+    bad = quality.fmap_orthogonality(piled, e1.evecs, e2.evecs_trans)
+    assert good < 0.1 and bad > 5 * good, (good, bad)  # measured 0.074 and 0.504
+    scores = {n: quality.Score(1.0, 0.1, quality.fmap_orthogonality(p, e1.evecs, e2.evecs_trans))
+              for n, p in (("piled", piled), ("true", gt))}
+    assert quality.choose(scores, by="orthogonality") == "true"
