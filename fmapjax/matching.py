@@ -40,10 +40,11 @@ METHODS = ("auto", "learned", "axiomatic")
 HALF_TURN_CHECK_BELOW = 0.15
 # The default chooses between its learned and axiomatic maps by the orthogonality of each
 # map's functional map (`quality.fmap_orthogonality`) among those that keep orientation,
-# not by their geodesic distortion, whose near ties kept axiomatic maps 5–17 worse. Chosen
-# on training pairs through the CLI's path (SCAPE_a's, which the FAUST_r model never saw,
-# 15.62 → 14.84; FAUST_r's 4.97 → 5.00), then held out: FAUST_r's 40 test pairs 2.02 →
-# 2.00, F on SCAPE_a's 20 12.59 → 11.03 (docs/RESULTS.md).
+# not by their geodesic distortion, whose near ties kept axiomatic maps 14–17 worse on two
+# SCAPE_a test pairs (learned 4.12 and 9.48). Chosen on training pairs through the CLI's
+# path (SCAPE_a's, which the FAUST_r model never saw, 15.62 → 14.84; FAUST_r's 4.97 →
+# 5.00), then held out: FAUST_r's 40 test pairs 2.02 → 2.00, F on SCAPE_a's 20 12.59 →
+# 11.03 (docs/RESULTS.md).
 CHOOSE_BY = "orthogonality"
 
 
