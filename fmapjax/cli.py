@@ -513,10 +513,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="auto (the default for full shapes): with a model (given or shipped), "
                         "both the learned and the axiomatic map, keeping the better by an "
                         "intrinsic score (orientation kept, then the functional map's "
-                        "orthogonality; fmapjax.quality); without one, axiomatic. With --partial: partial "
-                        "(the default), the partial models' map; auto also runs the "
-                        "full-shape matcher when TGT has at least half of SRC's area and "
-                        "keeps the better map by the same score")
+                        "orthogonality; fmapjax.quality); without one, axiomatic. With "
+                        "--partial: partial (the default), the partial models' map; auto "
+                        "also runs the full-shape matcher when TGT has at least half of "
+                        "SRC's area and keeps the better map by orientation kept, then "
+                        "geodesic distortion")
     m.add_argument("--checkpoint", action="append", default=None, metavar="MODEL",
                    help="a run folder, a saved model folder or a shipped model's name (default: "
                         "the shipped human model; animals: smal_cpu). With --partial, a "

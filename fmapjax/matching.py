@@ -283,11 +283,10 @@ def match(src, tgt, method: str = "auto", model=None, align_inputs: bool = True,
 
     src, tgt: `Mesh`es in their files' rows (as `read_mesh` gives) or mesh file paths.
     method: 'auto' (with a model: both the learned and the axiomatic map, the better kept
-    by `quality.choose` by `CHOOSE_BY`, which needs no ground truth; without one:
-    axiomatic), 'learned' or
-    'axiomatic'. model: a `Model`, a run or saved-model folder, or None (the shipped
-    model). align_inputs: False trusts the given frames (learned method); rotation_src /
-    rotation_tgt set a frame by hand. zoomout: refine (default). cache_dir: where spectra
+    by `quality.choose` on `CHOOSE_BY`, which needs no ground truth; without one:
+    axiomatic), 'learned' or 'axiomatic'. model: a `Model`, a run or saved-model folder,
+    or None (the shipped model). align_inputs: False trusts the given frames (learned
+    method); rotation_src / rotation_tgt set a frame by hand. zoomout: refine (default). cache_dir: where spectra
     are cached (None: nowhere). log: called with progress lines. adapt: fine-tune a copy of
     the network on this pair for that many steps of its training loss before the learned
     map (test-time adaptation; 0, the default: none; the model itself is never changed).
