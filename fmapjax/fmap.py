@@ -51,7 +51,8 @@ def project(evecs_trans: jax.Array, feats: jax.Array, k: int | None = None) -> j
         raise InputError(f"evecs_trans has {evecs_trans.shape[1]} points but feats has "
                          f"{feats.shape[0]}")
     check_finite("feats", feats)
-    return _project(evecs_trans, feats, kk)
+    # n padded to its `bucket` (zero columns and rows add nothing): a program per bucket
+    return _project(pad_rows(evecs_trans, axis=1), pad_rows(feats), kk)
 
 
 @programs.kept(static_argnums=2)  # one program, not an eager slice and an eager product
@@ -236,9 +237,10 @@ def default_chunk(n1: int) -> int:
 
 def bucket(n: int) -> int:
     """`n` rounded up to a multiple of 2^(⌊log2 n⌋ − 3): 8 sizes an octave, at most 12.5%
-    padding. The pairwise programs over vertex rows (`to_p2p`, ZoomOut) are compiled for
-    the buckets of the two vertex counts, so meshes of 4999, 5000 and 5002 vertices share
-    them, in one process and, through the kept programs, between processes."""
+    padding. The programs over vertex rows (`to_p2p`, ZoomOut, `project`, the axiomatic
+    terms) are compiled for the buckets of the vertex (and face) counts, so meshes of 4999,
+    5000 and 5002 vertices share them, in one process and, through the kept programs,
+    between processes."""
     step = 1 << max(int(n).bit_length() - 4, 0)
     return -(-int(n) // step) * step
 

@@ -89,9 +89,13 @@ def shape_terms(mesh: Mesh, spec: Spectrum, config: AxiomaticConfig) -> tuple:
     """`_shape_terms` of one shape for `config`."""
     k, kd = config.k, config.k_descr
     grad, normals, face_area = descriptors.face_gradient_basis(mesh.vertices, mesh.faces)
-    return _shape_terms(spec.evals[:kd], spec.evecs[:, :max(k, kd)], spec.mass,
-                        spec.evecs_trans[:k], grad, normals, face_area, mesh.faces,
-                        k=k, n_descr=config.n_descr, step=config.descr_step)
+    # Vertex and face rows padded to their `bucket`s, with zero mass, area and gradient,
+    # which add nothing to any term: one program per bucket, not one per mesh size.
+    pad = fmap.pad_rows
+    return _shape_terms(spec.evals[:kd], pad(spec.evecs[:, :max(k, kd)]), pad(spec.mass),
+                        pad(spec.evecs_trans[:k], axis=1), pad(grad), pad(normals),
+                        pad(face_area), pad(mesh.faces), k=k, n_descr=config.n_descr,
+                        step=config.descr_step)
 
 
 # One program each (kept between processes): eagerly, these were ~110 small programs, each

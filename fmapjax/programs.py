@@ -1,28 +1,33 @@
-"""Traced programs kept between processes (`jax.export`).
+"""Compiled programs kept between processes.
 
-A new process traces and lowers every jitted function again, even where XLA's persistent
-cache (set up by the CLI) then skips the compile: for the feature network that is about
-2 s per input size on the 2-core CPU, against 0.4 s to read the exported program back and
-run it (docs/LAB_NOTES.md, "Traced programs kept between processes"). `kept(fun, ...)` is
-`jax.jit(fun, ...)` that, once `keep_in(folder)` has been called (the CLI calls it with
-CACHE/programs), writes each new input signature's exported program into the folder and
-reads it back in later processes. Without a folder (library use, tests) it is
-the plain jit.
+A new process traces, lowers and compiles every jitted function again. XLA's persistent
+cache (set up by the CLI) skips the compile but not the tracing and lowering: for the
+feature network that is about 2 s per input size on the 2-core CPU (docs/LAB_NOTES.md,
+"Traced programs kept between processes"), and even a program kept as a `jax.export`ed
+module is lowered again and hashed before the cache finds its executable. `kept(fun, ...)`
+is `jax.jit(fun, ...)` that, once `keep_in(folder)` has been called (the CLI calls it with
+CACHE/programs), writes each new input signature's compiled executable into the folder
+(`jax.experimental.serialize_executable`) and loads it back in later processes: no
+tracing, lowering or compiling there. Without a folder (library use, tests) it is the
+plain jit.
 
 A program's key: the function's module and name, the static arguments' repr, the dynamic
-arguments' tree structure, shapes and dtypes, the backend and the float64 setting, jax's
-version and a hash of fmapjax's own source files, so that no edit to the package ever runs
-an old program. Inside a trace (jit, grad, vmap) the plain jit runs: exported programs
-carry no derivative here. A function jax cannot export (a custom call without a stability
-guarantee, a host callback) runs as the plain jit too.
+arguments' tree structure, shapes and dtypes, the backend and its version, the machine,
+the float64 setting, jax's version and a hash of fmapjax's own source files, so that no
+edit to the package ever runs an old program. Inside a trace (jit, grad, vmap) the plain
+jit runs: kept programs carry no derivative here. A function whose executable cannot be
+serialised (a host callback) runs as the plain jit too. A kept file is an executable:
+load only a folder you wrote (as for XLA's own cache).
 """
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import hashlib
-import importlib.util
 import inspect
+import pickle
+import platform
 from pathlib import Path
 
 import jax
@@ -39,13 +44,8 @@ def keep_in(folder) -> None:
 
 
 @functools.cache
-def _serialisable() -> bool:
-    return importlib.util.find_spec("flatbuffers") is not None  # jax's serialiser needs it
-
-
-@functools.cache
 def _source_hash() -> str:
-    h = hashlib.sha256(f"{jax.__version__} {jax.lib.__version__}".encode())
+    h = hashlib.sha256(f"{jax.__version__} {jax.lib.__version__} {platform.machine()}".encode())
     for path in sorted(Path(__file__).parent.rglob("*.py")):
         h.update(path.read_bytes())
     return h.hexdigest()
@@ -79,7 +79,7 @@ def kept(fun=None, *, static_argnums=(), static_argnames=()):
 
     @functools.wraps(fun)
     def run(*args, **kwargs):
-        if _folder is None or not _serialisable() or not set(kwargs) <= set(names):
+        if _folder is None or not set(kwargs) <= set(names):
             return jitted(*args, **kwargs)
         fixed = {i: a for i, a in enumerate(args)
                  if i in static or isinstance(a, (bool, int, float))}
@@ -90,12 +90,13 @@ def kept(fun=None, *, static_argnums=(), static_argnames=()):
             return jitted(*args, **kwargs)
         text = repr((fun.__module__, fun.__qualname__, sorted(fixed.items()),
                      sorted(kwargs.items()), str(tree), signature, jax.default_backend(),
+                     jax.devices()[0].client.platform_version,
                      bool(jax.config.jax_enable_x64), _source_hash()))
         key = hashlib.sha256(text.encode()).hexdigest()[:40]
         if key not in calls:
             try:
-                calls[key] = jax.jit(_exported(fun, len(args), fixed, kwargs, dynamic, key).call)
-            except Exception:  # noqa: BLE001 - a program jax cannot export: traced as usual
+                calls[key] = _compiled(fun, len(args), fixed, kwargs, dynamic, key)
+            except Exception:  # noqa: BLE001 - a program jax cannot compile ahead: as usual
                 calls[key] = None
         if calls[key] is None:
             return jitted(*args, **kwargs)
@@ -104,25 +105,77 @@ def kept(fun=None, *, static_argnums=(), static_argnames=()):
     return run
 
 
-def _exported(fun, n_args: int, fixed: dict, kwargs: dict, dynamic: list, key: str):
-    """The `jax.export.Exported` of `fun` with its static arguments bound (`fixed`: by
-    position, `kwargs`), read from the folder, or made for the signature of `dynamic` and
-    written there (a folder that cannot be written is passed over: the program is then
-    made again next time)."""
+@functools.cache
+def _lapack_ready() -> None:
+    # jaxlib points its LAPACK kernels at SciPy's when it lowers a program that calls one;
+    # a loaded executable skips the lowering and would call null kernels (a segfault, as
+    # jax-ml/jax#29610 was for jax.export). No public call does it short of lowering a
+    # program (0.2 s); where this private one is gone, the import fails and `kept` runs
+    # the plain jit.
+    from jax._src.lib import lapack
+
+    lapack._lapack.initialize()
+
+
+_HIT = "/jax/compilation_cache/cache_hits"
+
+
+@functools.cache
+def _xla_cache_hits() -> list:
+    """[n]: how many programs XLA's persistent cache has served in this process so far."""
+    hits = [0]
+
+    def count(event: str, **_):
+        if event == _HIT:
+            hits[0] += 1
+
+    jax.monitoring.register_event_listener(count)
+    return hits
+
+
+@contextlib.contextmanager
+def _not_kept_by_xla():
+    """XLA's persistent cache (the CLI's CACHE/xla) writes no entry inside: a kept program
+    must be compiled, not read back from there, since an executable XLA:CPU read back
+    serialises without its code (jax 0.10.2: "Function ... not found" when the next
+    process runs it). Kept programs are then never in that cache to be read back."""
+    name = "jax_persistent_cache_min_compile_time_secs"
+    keep = getattr(jax.config, name)
+    jax.config.update(name, float("inf"))
+    try:
+        yield
+    finally:
+        jax.config.update(name, keep)
+
+
+def _compiled(fun, n_args: int, fixed: dict, kwargs: dict, dynamic: list, key: str):
+    """The compiled `fun` (a `jax.stages.Compiled`) with its static arguments bound
+    (`fixed`: by position, `kwargs`), loaded from the folder, or compiled for the signature
+    of `dynamic` and written there (passed over where it cannot be serialised or the
+    folder cannot be written: it is then compiled again next time)."""
+    from jax.experimental import serialize_executable
+
     path = _folder / f"{fun.__name__}-{key}.bin"
     if path.exists():
+        _lapack_ready()
         try:
-            return jax.export.deserialize(bytearray(path.read_bytes()))
-        except Exception:  # noqa: BLE001 - a truncated or foreign file: make it again
+            return serialize_executable.deserialize_and_load(*pickle.loads(path.read_bytes()))
+        except Exception:  # noqa: BLE001 - a truncated or foreign file: compile it again
             pass
 
     def bound(*dyn):
         it = iter(dyn)
         return fun(*(fixed[i] if i in fixed else next(it) for i in range(n_args)), **kwargs)
 
-    exported = jax.export.export(jax.jit(bound))(*dynamic)
+    hits = _xla_cache_hits()
+    before = hits[0]
+    with _not_kept_by_xla():
+        compiled = jax.jit(bound).lower(*dynamic).compile()
+    if hits[0] > before:  # read back from an entry an older fmapjax wrote: it runs, but would not serialise
+        return compiled
     try:
-        atomic_write(path, lambda f: f.write(exported.serialize()))
-    except OSError:
+        blob = pickle.dumps(serialize_executable.serialize(compiled))
+        atomic_write(path, lambda f: f.write(blob))
+    except Exception:  # noqa: BLE001 - not serialisable (a host callback), or not writable
         pass
-    return exported
+    return compiled

@@ -1,4 +1,4 @@
-"""Traced programs kept between processes (`fmapjax.programs`)."""
+"""Compiled programs kept between processes (`fmapjax.programs`)."""
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -59,10 +59,37 @@ def test_a_damaged_program_file_is_made_again(folder, rng):
     assert path.read_bytes() != b"not a program"
 
 
-def test_a_function_jax_cannot_export_runs_as_the_plain_jit(folder):
-    def host_square(x):  # a host callback has no exported form
+def test_a_function_whose_executable_cannot_be_serialised_runs_as_the_plain_jit(folder):
+    def host_square(x):  # a host callback has no serialised form
         return jax.pure_callback(lambda a: np.asarray(a) ** 2,
                                  jax.ShapeDtypeStruct(x.shape, x.dtype), x)
     x = jnp.arange(4.0)
     np.testing.assert_allclose(programs.kept(host_square)(x), x ** 2)
     assert not list(folder.iterdir())
+
+
+def test_a_kept_solve_runs_in_a_new_process_and_stays_out_of_xla_cache(tmp_path):
+    # A later process loads the executable without lowering it, so LAPACK's kernels must be
+    # set up all the same (a solve segfaulted there); and XLA's persistent cache, as the
+    # CLI sets it up, must hold no kept program: an executable read back from it
+    # serialises without its code, and the next process could not run the kept file.
+    import subprocess
+    import sys
+
+    code = ("import sys, jax.numpy as jnp, numpy as np; from fmapjax import cli, programs; "
+            "cli._keep_compiled_programs(sys.argv[1]); "
+            "solve = programs.kept(lambda a, b: jnp.linalg.solve(a, b)); "
+            "a = np.array([[3.0, 1.0], [1.0, 2.0]], np.float32); "
+            "print(np.asarray(solve(a, np.array([9.0, 8.0], np.float32))).tolist())")
+
+    def run():
+        done = subprocess.run([sys.executable, "-c", code, str(tmp_path)], capture_output=True,
+                              text=True)
+        assert done.returncode == 0, done.stderr[-2000:]
+        return eval(done.stdout)
+
+    np.testing.assert_allclose(run(), [2.0, 3.0], rtol=1e-6)  # 3x + y = 9, x + 2y = 8
+    (kept,) = (tmp_path / "programs").iterdir()
+    np.testing.assert_allclose(run(), [2.0, 3.0], rtol=1e-6)
+    assert list((tmp_path / "programs").iterdir()) == [kept]  # read back, not written again
+    assert not list((tmp_path / "xla").glob("jit_bound*"))
