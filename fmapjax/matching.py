@@ -133,8 +133,7 @@ def choose_method(method: str, model) -> str:
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class _Learned:
-    """The learned path's outcome: frames, prepared shapes, maps, and the chooser's score
-    of the map where the half-turn check already read it (else None)."""
+    """The learned path's outcome: frames, prepared shapes and maps."""
 
     a_src: Alignment
     a_tgt: Alignment
@@ -143,16 +142,15 @@ class _Learned:
     C12: np.ndarray
     fitted: np.ndarray
     refined: np.ndarray | None
-    score: quality.Score | None
 
 
 def _with_tgt_frame(model: Model, tgt: Mesh, learned: _Learned, a_tgt: Alignment, feats1,
                     zoomout: bool, cache_dir) -> _Learned:
     """`learned` made again with TGT in the frame `a_tgt` (SRC and its features `feats1`
-    kept); not yet scored."""
+    kept)."""
     s2 = model.prepare("TGT", tgt, a_tgt, cache_dir)
     C12, fitted, refined = model.match(learned.s1, s2, refine=zoomout, feats=(feats1, None))
-    return _Learned(learned.a_src, a_tgt, learned.s1, s2, C12, fitted, refined, None)
+    return _Learned(learned.a_src, a_tgt, learned.s1, s2, C12, fitted, refined)
 
 
 def _half_turn_check(model: Model, tgt: Mesh, learned: _Learned, feats1, zoomout: bool,
@@ -184,9 +182,7 @@ def _half_turn_check(model: Model, tgt: Mesh, learned: _Learned, feats1, zoomout
         line += f"; off the axiomatic map {gap_half:.3f} against {gap_kept:.3f}"
         better = gap_half < gap_kept
     say(line + (" -> turned" if better else " -> kept"))
-    if not better:
-        return dataclasses.replace(learned, score=kept)
-    return dataclasses.replace(other, score=half)
+    return other if better else learned
 
 
 def src_rotation(src: Mesh, model: Model, cache_dir=None) -> Alignment:
@@ -241,7 +237,7 @@ def _match_learned(src: Mesh, tgt: Mesh, model: Model, align_inputs: bool, rotat
     t1 = time.perf_counter()
     C12, fitted, refined = model.match(s1, s2, refine=zoomout, feats=feats)
     seconds["fmap"] = time.perf_counter() - t1
-    learned = _Learned(a_src, a_tgt, s1, s2, C12, fitted, refined, None)
+    learned = _Learned(a_src, a_tgt, s1, s2, C12, fitted, refined)
     if not align_inputs or rotation_tgt is not None:
         return learned
     if a_tgt.confidence < HALF_TURN_CHECK_BELOW:
@@ -274,6 +270,25 @@ def _agreement_check(model: Model, src: Mesh, tgt: Mesh, learned: _Learned, feat
     say(f"  TGT turned about up by the agreement check ({a.method}, confidence "
         f"{a.confidence:.2f}): {np.round(a.rotation, 3).tolist()}")
     return _with_tgt_frame(model, tgt, learned, a, feats1, zoomout, cache_dir)
+
+
+def _candidate_score(p2p_21: np.ndarray, learned: _Learned) -> quality.Score:
+    """What the chooser reads of one candidate map between the learned path's prepared
+    shapes: orientation, and `CHOOSE_BY` (the geodesic distortion, ~0.15 s a map on
+    FAUST_r, only where that is it)."""
+    s1, s2 = learned.s1, learned.s2
+    if CHOOSE_BY == "distortion":
+        return quality.score(p2p_21, s1.mesh, s2.mesh)
+    return quality.Score(quality.orientation_share(p2p_21, s1.mesh, s2.mesh),
+                         orthogonality=quality.fmap_orthogonality(p2p_21, s1.evecs,
+                                                                  s2.evecs_trans))
+
+
+def _score_line(sc: quality.Score) -> str:
+    return ", ".join([f"orientation kept {sc.orientation:.2f}"]
+                     + [f"{name} {getattr(sc, name):.3f}" for name in ("distortion",
+                                                                      "orthogonality")
+                        if getattr(sc, name) is not None])
 
 
 def match(src, tgt, method: str = "auto", model=None, align_inputs: bool = True,
@@ -326,17 +341,11 @@ def match(src, tgt, method: str = "auto", model=None, align_inputs: bool = True,
             t1 = time.perf_counter()
             candidates = {"learned": fitted if refined is None else refined,
                           "axiomatic": axiomatic.best}
-            scores = {"learned": learned.score or quality.score(candidates["learned"],
-                                                                shown_src, shown_tgt),
-                      "axiomatic": quality.score(axiomatic.best, shown_src, shown_tgt)}
-            scores = {n: dataclasses.replace(sc, orthogonality=quality.fmap_orthogonality(
-                          candidates[n], learned.s1.evecs, learned.s2.evecs_trans))
-                      for n, sc in scores.items()}
+            scores = {n: _candidate_score(p2p, learned) for n, p2p in candidates.items()}
             method = quality.choose(scores, by=CHOOSE_BY)
             seconds["choose"] = time.perf_counter() - t1
-            say("  " + "; ".join(f"{n}: orientation kept {sc.orientation:.2f}, distortion "
-                                 f"{sc.distortion:.3f}, orthogonality {sc.orthogonality:.3f}"
-                                 for n, sc in scores.items()) + f" -> {method}")
+            say("  " + "; ".join(f"{n}: {_score_line(sc)}" for n, sc in scores.items())
+                + f" -> {method}")
             if method == "axiomatic":
                 fitted, refined, C12 = axiomatic.p2p_21, axiomatic.p2p_21_zo, axiomatic.C12
     best = fitted if refined is None else refined

@@ -95,11 +95,12 @@ def fmap_orthogonality(p2p_21: np.ndarray, evecs1: np.ndarray, evecs_trans2: np.
 
 @dataclasses.dataclass(frozen=True)
 class Score:
-    """The chooser's reading of one candidate map (orthogonality: `fmap_orthogonality`,
-    where the chooser reads it; None elsewhere)."""
+    """The chooser's reading of one candidate map: `orientation_share`, and
+    `geodesic_distortion` or `fmap_orthogonality`, or both (None: not computed; `choose`
+    reads the one it is asked by)."""
 
     orientation: float
-    distortion: float
+    distortion: float | None = None
     orthogonality: float | None = None
 
     @property
