@@ -7,9 +7,9 @@ One process per pair, as a user's script runs them, alternating fmapjax and pyFM
 FAUST_r pair (5000 vertices each), both with the machine's default threads:
 - fmapjax: `fmapjax match SRC TGT --out P` (the default: learned and axiomatic maps,
   automatic alignment, ZoomOut), with a cache folder of its own per run, so each run
-  decomposes its meshes as for a user's new scans; XLA's compiled programs and fmapjax's
-  traced ones (`fmapjax.programs`) are those kept by one earlier warm-up run (what any
-  second use of the command finds);
+  decomposes its meshes as for a user's new scans; fmapjax's compiled programs
+  (`fmapjax.programs`) and XLA's cache of the others are those kept by one earlier
+  warm-up run (what any second use of the command finds);
 - pyFM 1.3.1 (`pyfm_runner.py`, its README Quickstart: 150 eigenpairs, WKS, fit, ZoomOut
   30 -> 110), in its own venv.
 Wall times of the whole process; the stages from each tool's own report; --repeats times
@@ -70,8 +70,8 @@ def fmapjax_stages(stdout: str) -> list[dict]:
 
 
 def keep_warm(warm: Path, cache: Path) -> None:
-    """Give a fresh cache folder what the warm-up run kept in `warm` (no spectra): XLA's
-    compiled programs and fmapjax's traced ones (none under FMAPJAX_KEEP_PROGRAMS=0)."""
+    """Give a fresh cache folder what the warm-up run kept in `warm` (no spectra):
+    fmapjax's compiled programs (none under FMAPJAX_KEEP_PROGRAMS=0) and XLA's cache."""
     for kept in ("xla", "programs"):
         if (warm / kept).exists():
             shutil.copytree(warm / kept, cache / kept)

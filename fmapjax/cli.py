@@ -648,10 +648,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _keep_compiled_programs(cache_dir) -> None:
-    """Keep XLA's compiled programs between runs (JAX's persistent cache) in CACHE/xla,
-    unless JAX_COMPILATION_CACHE_DIR says where (JAX_ENABLE_COMPILATION_CACHE=false: off),
-    and the traced programs of `fmapjax.programs.kept` functions in CACHE/programs
-    (FMAPJAX_KEEP_PROGRAMS=0: not those).
+    """Keep the compiled programs of `fmapjax.programs.kept` functions between runs in
+    CACHE/programs (FMAPJAX_KEEP_PROGRAMS=0: not those), and XLA's of the others (JAX's
+    persistent cache) in CACHE/xla, unless JAX_COMPILATION_CACHE_DIR says where
+    (JAX_ENABLE_COMPILATION_CACHE=false: off).
     Every program is kept, however quick to compile: a repeated `match` of two
     5000-vertex meshes on the 2-core CPU took 26–29 s without the cache, ~22 s keeping only
     those over JAX's default 1 s, 11–12 s keeping all (docs/RESULTS.md); ~2 MB a mesh size."""
@@ -664,7 +664,7 @@ def _keep_compiled_programs(cache_dir) -> None:
 
     root = Path(cache_dir or default_cache_dir())
     if os.environ.get("FMAPJAX_KEEP_PROGRAMS", "1") != "0":
-        programs.keep_in(root / "programs")  # traced programs: no tracing in a later process
+        programs.keep_in(root / "programs")  # no tracing or compiling in a later process
     if os.environ.get("JAX_COMPILATION_CACHE_DIR"):
         return
     jax.config.update("jax_compilation_cache_dir", str(root / "xla"))
