@@ -12,8 +12,8 @@ tracing, lowering or compiling there. Without a folder (library use, tests) it i
 plain jit.
 
 A program's key: the function's module and name, the static arguments' repr, the dynamic
-arguments' tree structure, shapes and dtypes, the backend and its version, the machine,
-the float64 setting, jax's version and a hash of fmapjax's own source files, so that no
+arguments' tree structure, shapes and dtypes, the backend and its version, the machine
+and its CPU's instruction sets, the float64 setting, jax's version and a hash of fmapjax's own source files, so that no
 edit to the package ever runs an old program. Inside a trace (jit, grad, vmap) the plain
 jit runs: kept programs carry no derivative here. A function whose executable cannot be
 serialised (a host callback) runs as the plain jit too. A kept file is an executable:
@@ -43,9 +43,20 @@ def keep_in(folder) -> None:
     _folder = None if folder is None else Path(folder)
 
 
+def _cpu_flags() -> str:
+    """The CPU's instruction-set flags (Linux; '' elsewhere): XLA compiles for the host's,
+    so a cache folder copied to an older CPU must not find its programs."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            return next((line for line in f if line.startswith("flags")), "")
+    except OSError:
+        return ""
+
+
 @functools.cache
 def _source_hash() -> str:
-    h = hashlib.sha256(f"{jax.__version__} {jax.lib.__version__} {platform.machine()}".encode())
+    h = hashlib.sha256(f"{jax.__version__} {jax.lib.__version__} {platform.machine()} "
+                       f"{_cpu_flags()}".encode())
     for path in sorted(Path(__file__).parent.rglob("*.py")):
         h.update(path.read_bytes())
     return h.hexdigest()
