@@ -141,7 +141,7 @@ for name in args.datasets:
             refs = partners(meshes, so_far, s, args.agreement)
             auto[s], table = align.agreement_rotation(meshes[s], so_far[s], refs, model,
                                                       cache_dir=CACHE)
-            kept = table[len(table) // 2, 1]
+            kept = table[table[:, 0] == 0.0, 1][0]
             print(f"  {s}: disagreement kept {kept:.4f}, lowest {table[:, 1].min():.4f} at yaw "
                   f"{table[table[:, 1].argmin(), 0]:+.0f}"
                   + (" -> turned" if auto[s] is not so_far[s] else ""), flush=True)

@@ -324,6 +324,19 @@ def map_disagreement(p2p_a: np.ndarray, p2p_b: np.ndarray, target_vertices: np.n
     return float(np.average(gap, weights=weights))
 
 
+def downhill(value, n: int) -> dict[int, float]:
+    """{i: value(i)} at the integer steps tried going downhill from 0 within ±n (n ≥ 1):
+    0 and ±1, then on along the lower side while each new step is the lowest yet. A lower
+    value behind a rise is not found."""
+    curve = {i: value(i) for i in (0, -1, 1)}
+    side = -1 if curve[-1] < curve[1] else 1
+    i = side
+    while abs(i + side) <= n and curve[i] < min(v for j, v in curve.items() if j != i):
+        i += side
+        curve[i] = value(i)
+    return curve
+
+
 def agreement_rotation(mesh: Mesh, alignment: Alignment,
                        references: list[tuple[str, Mesh, Alignment]], model: Model,
                        span: float = 90.0, step: float = 30.0, ratio: float = 1.25,
@@ -332,12 +345,15 @@ def agreement_rotation(mesh: Mesh, alignment: Alignment,
     """Check `alignment` (from `learned_consensus_rotation`, say) against the intrinsic maps,
     and turn it about up where they refute it.
 
-    For each yaw about up within ±`span`° of `alignment`, in `step`° steps, the learned maps
-    (features on the shape so turned, ZoomOut to `zoomout_k` between `SAMPLES` spread
-    vertices, `on_samples`) to each aligned reference are
-    compared with the axiomatic maps to the same references (`map_disagreement` on the
-    unit-area reference, averaged over the references). The alignment is kept unless its
-    disagreement exceeds `ratio` × the lowest in the window; then the yaw of the lowest wins.
+    At yaws about up from `alignment`, in `step`° steps, the learned maps (features on the
+    shape so turned, ZoomOut to `zoomout_k` between `SAMPLES` spread vertices,
+    `on_samples`) to each aligned reference are compared with the axiomatic maps to the same
+    references (`map_disagreement` on the unit-area reference, averaged over the
+    references). The yaws go downhill from the alignment: 0 and ±`step`, then on along the
+    lower side while each new yaw is the lowest yet, at most ±`span`° (`downhill`). The
+    alignment is kept
+    unless its disagreement exceeds `ratio` × the lowest found; then the yaw of the lowest
+    wins.
 
     Why: the features are extrinsic, so in a wrong frame a learned map can be right on part
     of the body and turned on the rest. On SCAPE_a's twisted `mesh059`, in the frame of its
@@ -346,11 +362,15 @@ def agreement_rotation(mesh: Mesh, alignment: Alignment,
     it (docs/RESULTS.md). The axiomatic map does not depend on the frame. Inside the right
     basin the disagreement is flat over 30–60°, so it judges the basin, not the yaw: hence
     the veto, not an argmin. The window excludes the half turn, where the learned map is
-    left–right flipped and can agree with an axiomatic map that is flipped too.
+    left–right flipped and can agree with an axiomatic map that is flipped too. Downhill,
+    not every yaw of the window: on 100 pairs through `fmapjax match`'s path (FAUST_r and
+    SCAPE_a, test and training pairs) it made the same decisions as all seven yaws, eight
+    of them turns, with 48% of their feature passes (docs/RESULTS.md).
 
-    Returns (alignment, (n_yaws, 2) array of yaw in degrees and mean disagreement); the
-    confidence is kept, or on a turn 1 − lowest / kept disagreement. intrinsic: the
-    axiomatic maps from `mesh` to each reference, if already computed.
+    Returns (alignment, (n_yaws, 2) array of the yaws tried, in degrees and ascending, and
+    their mean disagreement); the confidence is kept, or on a turn 1 − lowest / kept
+    disagreement. intrinsic: the axiomatic maps from `mesh` to each reference, if already
+    computed.
     """
     if not (0 < step <= span):
         raise InputError(f"need 0 < step <= span, got step={step}, span={span}")
@@ -360,28 +380,27 @@ def agreement_rotation(mesh: Mesh, alignment: Alignment,
     if intrinsic is None:
         intrinsic = [match_axiomatic(r.mesh, start.mesh, cache_dir=cache_dir).best for r in refs]
     at, refs_at = on_samples(start), [on_samples(r) for r in refs]
-    n = int(span // step)
-    yaws = step * np.arange(-n, n + 1)  # yaws[n] = 0: the alignment as given
-    curve = []
-    for yaw in yaws:
-        shape = turned(start, rotation_matrix("y", yaw))
-        A = model.projection(shape)
+
+    def disagreement(i: int) -> float:
+        """The mean disagreement at the yaw i × step."""
+        A = model.projection(turned(start, rotation_matrix("y", step * i)))
         # a mean over the surface, not the vertex list: each sample weighs its area
-        curve.append(np.mean([
+        return float(np.mean([
             map_disagreement(r_at.idx[match_projections(A_ref, r_at.spectrum, A, at.spectrum,
                                                         model.config.eval, zoomout_k,
                                                         SEARCH_ZOOMOUT_STEP)[2]],
                              x[at.idx], r.mesh.vertices, at.areas)
             for A_ref, r, r_at, x in zip(A_refs, refs, refs_at, intrinsic)]))
-    curve = np.array(curve)
-    table = np.stack([yaws, curve], axis=1)
-    kept = curve[n]
-    best = int(curve.argmin())
+
+    curve = downhill(disagreement, int(span // step))
+    table = np.array([[step * j, curve[j]] for j in sorted(curve)])
+    kept = curve[0]
+    best = min(curve, key=curve.get)
     if kept <= ratio * curve[best]:
         return alignment, table
-    R = rotation_matrix("y", yaws[best]) @ alignment.rotation
+    R = rotation_matrix("y", step * best) @ alignment.rotation
     return (Alignment(R, float(1.0 - curve[best] / kept),
-                      f"{alignment.method}+agreement:{yaws[best]:+.0f}"), table)
+                      f"{alignment.method}+agreement:{step * best:+.0f}"), table)
 
 
 def confident_partners(alignments: dict[str, Alignment], shape: str, k: int) -> list[str]:

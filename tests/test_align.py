@@ -127,6 +127,27 @@ def test_map_disagreement_and_the_agreement_window(reference):
             align.agreement_rotation(reference, align.IDENTITY, [], None, span=span, step=step)
 
 
+def test_the_agreement_check_goes_downhill_and_stops_at_the_window(reference):
+    # the agreement check's yaws (steps of 30°, window ±3 steps): a curve lowest at -2
+    # steps is followed there and one step past; one rising on both sides costs 3 values
+    tried = []
+
+    def value(curve):
+        return lambda i: tried.append(i) or curve[i]
+
+    valley = {-3: 0.6, -2: 0.29, -1: 0.38, 0: 1.0, 1: 1.6, 2: 2.0, 3: 3.1}  # FAUST_r 088 → 095
+    assert align.downhill(value(valley), 3) == {i: valley[i] for i in (-3, -2, -1, 0, 1)}
+    tried.clear()
+    bowl = {i: 1.0 + i * i for i in range(-3, 4)}
+    assert sorted(align.downhill(value(bowl), 3)) == [-1, 0, 1] and len(tried) == 3
+    slope = {i: -float(i) for i in range(-3, 4)}
+    assert max(align.downhill(value(slope), 3)) == 3  # never past the window
+    # a lower value behind a rise is not found (on 100 pairs through the CLI's path the
+    # full window's decisions were the same: docs/RESULTS.md)
+    two = {-3: 0.5, -2: 1.2, -1: 1.1, 0: 1.0, 1: 0.9, 2: 1.3, 3: 1.4}
+    assert -3 not in align.downhill(value(two), 3)
+
+
 def test_the_rigid_fit_does_not_follow_the_triangulation(reference):
     # One bent limb triangulated twice: near-uniformly, and 8x denser on its +x side (as an
     # anisotropic remeshing). With the true map to the straight reference, the robust fit
