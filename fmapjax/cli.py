@@ -654,7 +654,8 @@ def _keep_compiled_programs(cache_dir) -> None:
     (JAX_ENABLE_COMPILATION_CACHE=false: off).
     Every program is kept, however quick to compile: a repeated `match` of two
     5000-vertex meshes on the 2-core CPU took 26–29 s without the cache, ~22 s keeping only
-    those over JAX's default 1 s, 11–12 s keeping all (docs/RESULTS.md); ~2 MB a mesh size."""
+    those over JAX's default 1 s, 11–12 s keeping all (docs/RESULTS.md); ~5 MB for the 20
+    programs of one match."""
     import os
 
     import jax
