@@ -351,9 +351,8 @@ def agreement_rotation(mesh: Mesh, alignment: Alignment,
     references (`map_disagreement` on the unit-area reference, averaged over the
     references). The yaws go downhill from the alignment: 0 and ±`step`, then on along the
     lower side while each new yaw is the lowest yet, at most ±`span`° (`downhill`). The
-    alignment is kept
-    unless its disagreement exceeds `ratio` × the lowest found; then the yaw of the lowest
-    wins.
+    alignment is kept unless its disagreement exceeds `ratio` × the lowest found; then the
+    yaw of the lowest wins.
 
     Why: the features are extrinsic, so in a wrong frame a learned map can be right on part
     of the body and turned on the rest. On SCAPE_a's twisted `mesh059`, in the frame of its

@@ -13,8 +13,8 @@ plain jit.
 
 A program's key: the function's module and name, the static arguments' repr, the dynamic
 arguments' tree structure, shapes and dtypes, the backend and its version, the machine
-and its CPU's instruction sets, the float64 setting, jax's version and a hash of fmapjax's own source files, so that no
-edit to the package ever runs an old program. Inside a trace (jit, grad, vmap) the plain
+and its CPU's instruction sets, the float64 setting, jax's version and a hash of fmapjax's
+own source files, so that no edit to the package ever runs an old program. Inside a trace (jit, grad, vmap) the plain
 jit runs: kept programs carry no derivative here. A function whose executable cannot be
 serialised (a host callback) runs as the plain jit too. A kept file is an executable:
 load only a folder you wrote (as for XLA's own cache).
@@ -55,7 +55,10 @@ def _cpu_flags() -> str:
 
 @functools.cache
 def _source_hash() -> str:
-    h = hashlib.sha256(f"{jax.__version__} {jax.lib.__version__} {platform.machine()} "
+    """A hash of what every kept program depends on beyond its arguments: jax and its
+    backend's versions, the machine, its CPU's flags and fmapjax's source files."""
+    h = hashlib.sha256(f"{jax.__version__} {jax.lib.__version__} "
+                       f"{jax.devices()[0].client.platform_version} {platform.machine()} "
                        f"{_cpu_flags()}".encode())
     for path in sorted(Path(__file__).parent.rglob("*.py")):
         h.update(path.read_bytes())
@@ -101,7 +104,6 @@ def kept(fun=None, *, static_argnums=(), static_argnames=()):
             return jitted(*args, **kwargs)
         text = repr((fun.__module__, fun.__qualname__, sorted(fixed.items()),
                      sorted(kwargs.items()), str(tree), signature, jax.default_backend(),
-                     jax.devices()[0].client.platform_version,
                      bool(jax.config.jax_enable_x64), _source_hash()))
         key = hashlib.sha256(text.encode()).hexdigest()[:40]
         if key not in calls:
@@ -182,7 +184,9 @@ def _compiled(fun, n_args: int, fixed: dict, kwargs: dict, dynamic: list, key: s
     before = hits[0]
     with _not_kept_by_xla():
         compiled = jax.jit(bound).lower(*dynamic).compile()
-    if hits[0] > before:  # read back from an entry an older fmapjax wrote: it runs, but would not serialise
+    # An entry written outside `_not_kept_by_xla` (another tool's, in a shared
+    # JAX_COMPILATION_CACHE_DIR) was read back: it runs, but would not serialise.
+    if hits[0] > before:
         return compiled
     try:
         blob = pickle.dumps(serialize_executable.serialize(compiled))

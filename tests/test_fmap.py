@@ -318,9 +318,14 @@ def test_bucketed_maps_equal_the_unpadded_ones_and_share_one_program(rng, tmp_pa
             q = cKDTree(e1 @ ref.T).query(e2)[1]
             assert pz.shape == (n2,) and (np.asarray(pz) == q).mean() > 0.99
             np.testing.assert_allclose(np.asarray(Cz), ref, atol=1e-3)
+            F = rng.normal(size=(n2, 4))  # the projection is bucketed too, and exact
+            np.testing.assert_allclose(fmap.project(jnp.asarray(et2, jnp.float32),
+                                                    jnp.asarray(F, jnp.float32), 8),
+                                       et2[:8] @ F, rtol=1e-4, atol=1e-6)
     finally:
         programs.keep_in(None)
     assert len(list(tmp_path.glob("_zoomout-*.bin"))) == 1
+    assert len(list(tmp_path.glob("_project-*.bin"))) == 1
 
 
 def test_bijective_steps_are_wired_into_the_learned_matcher(pair, rng):
