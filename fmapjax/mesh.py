@@ -6,7 +6,9 @@ side effect; every other function returns a new `Mesh`.
 
 from __future__ import annotations
 
+import collections
 import dataclasses
+import hashlib
 import os
 import warnings
 from pathlib import Path
@@ -124,11 +126,49 @@ def farthest_vertices(mesh: Mesh, count: int, start: int = 0) -> np.ndarray:
 def spread_samples(mesh: Mesh, count: int) -> tuple[np.ndarray, np.ndarray]:
     """(idx (m,), owner (n,)): m = min(count, n) vertices spread over the surface
     (`farthest_vertices`) and, for every vertex, the position in idx of the sample nearest
-    it (the samples' cells). The same for any rigid turn (or mirror image) of the mesh."""
+    it (the samples' cells). The same for any rigid turn, mirror image or scaling of the
+    mesh, so the last few meshes' samples are kept in memory under `_rigid_key` and a
+    turned copy reads them (read-only arrays); fewer samples are the first of more, as
+    farthest-point sampling is greedy."""
     from scipy.spatial import cKDTree
 
-    idx = farthest_vertices(mesh, count)
-    return idx, cKDTree(mesh.vertices[idx]).query(mesh.vertices)[1]
+    rkey = _rigid_key(mesh)
+    kept = _SPREAD.pop(rkey, {})
+    m = max(1, min(count, mesh.n_vertices))
+    if len(kept.get("idx", ())) < m:
+        kept = {"idx": farthest_vertices(mesh, m)}
+    idx = kept["idx"][:m]
+    if m not in kept:
+        kept[m] = cKDTree(mesh.vertices[idx]).query(mesh.vertices)[1]
+    for a in (idx, kept[m]):
+        a.flags.writeable = False
+    _SPREAD[rkey] = kept
+    while len(_SPREAD) > SPREAD_KEPT:
+        _SPREAD.popitem(last=False)
+    return idx, kept[m]
+
+
+# A match samples each of its two meshes 8 times, turned and scaled (ZoomOut of both
+# candidates, the frame refit, the agreement check): ~0.06 s each on 5000 vertices.
+SPREAD_KEPT = 8
+_SPREAD: collections.OrderedDict[str, dict] = collections.OrderedDict()
+
+
+def _rigid_key(mesh: Mesh) -> str:
+    """Digest of `mesh` up to a rigid motion, a mirror image and a scale: its faces, and
+    its edge lengths and second moments relative to the mean edge length, read to ~1e-6
+    (a turn's rounding moves them by ~1e-13, so it seldom crosses a step, and a crossing
+    only misses the memo). The moments tell apart an isometric fold of an open mesh."""
+    v = np.asarray(mesh.vertices, dtype=np.float64)
+    f = np.ascontiguousarray(mesh.faces, dtype=np.int64)
+    lengths = np.linalg.norm(v[f] - v[np.roll(f, -1, axis=1)], axis=2)
+    scale = float(lengths.mean()) or 1.0
+    c = (v - v.mean(axis=0)) / scale
+    moments = np.linalg.eigvalsh(c.T @ c / len(v))
+    h = hashlib.blake2b(f.tobytes(), digest_size=16)
+    for x in (lengths / scale, moments):
+        h.update(np.round(x * 2.0 ** 20).astype(np.int64).tobytes())
+    return f"{mesh.n_vertices}:{h.hexdigest()}"
 
 
 def edges(faces: np.ndarray) -> np.ndarray:

@@ -11,7 +11,9 @@ a `Model`.
 
 from __future__ import annotations
 
+import collections
 import dataclasses
+import hashlib
 import json
 from pathlib import Path
 from typing import Any
@@ -28,6 +30,8 @@ from fmapjax.mesh import Mesh
 SHIPPED = Path(__file__).resolve().parent / "pretrained" / "faust_cpu"
 SHIPPED_PARTIAL = SHIPPED.parent / "shrec16_partial"  # `fmapjax match --partial`
 FRAME_REFERENCE = "frame_reference.off"
+PROJECTIONS_KEPT = 8
+_PROJECTIONS: collections.OrderedDict = collections.OrderedDict()  # `Model.projection`
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -82,11 +86,26 @@ class Model:
 
     def projection(self, shape: Shape):
         """(k, d) sampled spectral projection of the features (`pipeline.sampled_projection`):
-        the cheap estimate for searches over many frames of one shape."""
+        the cheap estimate for searches over many frames of one shape. The last few are
+        kept in memory, keyed by what the draws read of `shape`: a match projects SRC in
+        its frame twice (the frame refit, then the agreement check), each a feature pass."""
         from fmapjax.pipeline import sampled_projection
 
-        return sampled_projection(self.config.net, self.params, shape, self.config.data.k,
-                                  points=self.config.data.points)
+        k, points = self.config.data.k, self.config.data.points
+        h = hashlib.blake2b(digest_size=16)
+        for a in (shape.mesh.vertices, shape.mesh.faces, shape.xyz, shape.evecs[:, :k]):
+            h.update(np.ascontiguousarray(a).tobytes())
+        key = (h.hexdigest(), k, points)
+        hit = _PROJECTIONS.get(key)
+        # the entry holds its params and network config, so `is` cannot meet a reused id
+        if hit is None or hit[0] is not self.params or hit[1] is not self.config.net:
+            hit = (self.params, self.config.net,
+                   sampled_projection(self.config.net, self.params, shape, k, points=points))
+            _PROJECTIONS[key] = hit
+            while len(_PROJECTIONS) > PROJECTIONS_KEPT:
+                _PROJECTIONS.popitem(last=False)
+        _PROJECTIONS.move_to_end(key)
+        return hit[2]
 
     def match(self, shape1: Shape, shape2: Shape, refine: bool = True, feats=None):
         """(C12, p2p_21, p2p_21 after ZoomOut or None) between two prepared shapes, with

@@ -262,3 +262,23 @@ def test_shipped_models_load_by_name(tmp_path, monkeypatch):
     (tmp_path / "smal_cpu").mkdir()
     with pytest.raises(InputError, match="smal_cpu: not a training run"):
         Mdl.load("smal_cpu")
+
+
+def test_a_projection_is_kept_for_the_same_shape_prepared_again_and_not_for_other_params(
+        limb_files, tiny_model):
+    model = Mdl.load(tiny_model)
+    mesh = read_mesh(limb_files[0])
+    a = frames.Alignment(M.rotation_matrix("y", 25.0), 1.0, "test")
+    Mdl._PROJECTIONS.clear()
+    A = model.projection(model.prepare("SRC", mesh, a))
+    # prepared again (as the agreement check does after the frame refit): the kept array
+    assert model.projection(model.prepare("SRC", mesh, a, k=15)) is A
+    # turned by 1°, or another network on the same shape: computed, and different
+    turned = frames.Alignment(M.rotation_matrix("y", 26.0), 1.0, "test")
+    assert not np.allclose(model.projection(model.prepare("SRC", mesh, turned)), A)
+    other = dataclasses.replace(model, params=jax.tree_util.tree_map(lambda x: 1.1 * x,
+                                                                     model.params))
+    B = other.projection(model.prepare("SRC", mesh, a))
+    assert B is not A and not np.allclose(B, A)
+    np.testing.assert_array_equal(
+        A, Mdl.Model(model.params, model.config).projection(model.prepare("SRC", mesh, a)))
