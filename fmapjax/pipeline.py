@@ -13,7 +13,9 @@ rows for users.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import time
+from typing import Callable
 
 import jax.numpy as jnp
 import numpy as np
@@ -64,13 +66,20 @@ class AxiomaticConfig:
 class Match:
     """Result of a pipeline. p2p_21 (n2,) 0-based maps shape 2's vertices to shape 1's;
     `C12` (k, k) is the fitted map, `C12_zo`/`p2p_21_zo` after ZoomOut (None if skipped);
-    `seconds` the wall time of each stage."""
+    `seconds` the wall time of each stage. p2p_21, the fitted map's point map, is computed
+    by `fitted()` when first read: `fmapjax match` reads it only where it keeps this
+    candidate, and it costs a nearest-neighbour query over every vertex (0.1–0.4 s on
+    5000 vertices in a new process, its program's loading included)."""
 
     C12: np.ndarray
-    p2p_21: np.ndarray
     C12_zo: np.ndarray | None
     p2p_21_zo: np.ndarray | None
     seconds: dict
+    fitted: Callable[[], np.ndarray] = dataclasses.field(repr=False)
+
+    @functools.cached_property
+    def p2p_21(self) -> np.ndarray:
+        return np.asarray(self.fitted())
 
     @property
     def best(self) -> np.ndarray:
@@ -183,7 +192,7 @@ def match_axiomatic(mesh1: Mesh, mesh2: Mesh, config: AxiomaticConfig = Axiomati
     C12 = fit_terms(t1, s1, t2, s2, config)
     C21 = fit_terms(t2, s2, t1, s1, config) if refine and config.bijective_steps else None
     evecs1, evecs2 = fmap.on_device(s1.evecs), fmap.on_device(s2.evecs)
-    p2p_21 = fmap.to_p2p(C12, evecs1, evecs2).block_until_ready()
+    C12.block_until_ready()
     t["fit"] = time.perf_counter() - t0
 
     C12_zo = p2p_21_zo = None
@@ -203,7 +212,8 @@ def match_axiomatic(mesh1: Mesh, mesh2: Mesh, config: AxiomaticConfig = Axiomati
         p2p_21_zo = np.asarray(p2p_21_zo)
         C12_zo = np.asarray(C12_zo)
         t["zoomout"] = time.perf_counter() - t0
-    return Match(np.asarray(C12), np.asarray(p2p_21), C12_zo, p2p_21_zo, t)
+    return Match(np.asarray(C12), C12_zo, p2p_21_zo, t,
+                 functools.partial(fmap.to_p2p, C12, evecs1, evecs2))
 
 
 # --------------------------------------------------------------------------------------
