@@ -66,6 +66,12 @@ def face_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return 0.5 * np.linalg.norm(np.cross(e1, e2), axis=1)
 
 
+def edge_lengths(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(m, 3) length of each triangle's edges (j, j + 1), j = 0, 1, 2; every interior edge
+    counted once per face it bounds."""
+    return np.linalg.norm(vertices[faces] - vertices[np.roll(faces, -1, axis=1)], axis=2)
+
+
 def area(mesh: Mesh) -> float:
     """Total surface area."""
     return float(face_areas(mesh.vertices, mesh.faces).sum())
@@ -148,7 +154,7 @@ def spread_samples(mesh: Mesh, count: int) -> tuple[np.ndarray, np.ndarray]:
     return idx, kept[m]
 
 
-# A match samples each of its two meshes 8 times, turned and scaled (ZoomOut of both
+# A match samples each of its two meshes 4 times, turned and scaled (ZoomOut of both
 # candidates, the frame refit, the agreement check): ~0.06 s each on 5000 vertices.
 SPREAD_KEPT = 8
 _SPREAD: collections.OrderedDict[str, dict] = collections.OrderedDict()
@@ -161,7 +167,7 @@ def _rigid_key(mesh: Mesh) -> str:
     only misses the memo). The moments tell apart an isometric fold of an open mesh."""
     v = np.asarray(mesh.vertices, dtype=np.float64)
     f = np.ascontiguousarray(mesh.faces, dtype=np.int64)
-    lengths = np.linalg.norm(v[f] - v[np.roll(f, -1, axis=1)], axis=2)
+    lengths = edge_lengths(v, f)
     scale = float(lengths.mean()) or 1.0
     c = (v - v.mean(axis=0)) / scale
     moments = np.linalg.eigvalsh(c.T @ c / len(v))

@@ -12,8 +12,8 @@ from __future__ import annotations
 import numpy as np
 
 from fmapjax.errors import InputError, MeshError
-from fmapjax.mesh import (Mesh, area, face_areas, largest_component, nonmanifold_edge_count,
-                          validate)
+from fmapjax.mesh import (Mesh, area, edge_lengths, face_areas, largest_component,
+                          nonmanifold_edge_count, validate)
 
 
 def _edge_keys(faces: np.ndarray, n: int) -> np.ndarray:
@@ -123,8 +123,7 @@ def manifold(mesh: Mesh) -> Mesh:
 
 
 def mean_edge_length(mesh: Mesh) -> float:
-    v, f = mesh.vertices, mesh.faces
-    return float(np.linalg.norm(v[f] - v[np.roll(f, -1, axis=1)], axis=2).mean())
+    return float(edge_lengths(mesh.vertices, mesh.faces).mean())
 
 
 def jitter(mesh: Mesh, scale: float, rng: np.random.Generator) -> Mesh:

@@ -20,7 +20,7 @@ import scipy.sparse.linalg as spla
 
 from fmapjax.errors import InputError
 from fmapjax.files import atomic_write
-from fmapjax.mesh import Mesh
+from fmapjax.mesh import Mesh, edge_lengths
 
 CACHE_VERSION = 2
 
@@ -133,7 +133,7 @@ def mesh_key(mesh: Mesh, *extra) -> str:
     it (`prepare.prepare_shape`; `prepare.turned` for the frames a search tries)."""
     v = np.asarray(mesh.vertices, dtype=np.float64)
     f = np.ascontiguousarray(mesh.faces, dtype=np.int64)
-    lengths = np.linalg.norm(v[f] - v[np.roll(f, -1, axis=1)], axis=2)
+    lengths = edge_lengths(v, f)
     scale = float(lengths.mean())
     h = hashlib.sha256()
     h.update(f.tobytes())

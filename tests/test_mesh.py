@@ -155,19 +155,22 @@ def test_surface_samples_lie_on_the_triangles_in_proportion_to_their_areas():
     np.testing.assert_allclose(x[small][:, :2].mean(0), [1 / 3, 1 / 3], atol=0.02)  # uniform
 
 
-def test_spread_samples_are_kept_for_turned_copies_and_not_for_a_folded_one():
+def test_spread_samples_are_kept_for_turned_copies_and_not_for_a_folded_one(monkeypatch):
     s = M.normalise(synthetic.limb(1500, angle=20.0, seed=3).mesh)
     M._SPREAD.clear()
     idx, owner = M.spread_samples(s, 300)
+    sampled = []
+    fps = M.farthest_vertices
+    monkeypatch.setattr(M, "farthest_vertices", lambda *a: sampled.append(a) or fps(*a))
     # a turned, mirrored, scaled copy reads the kept samples: what it would compute itself
     Q = M.random_rotation(np.random.default_rng(5)) @ np.diag([1.0, -1.0, 1.0])
     copy = s.replace(vertices=3.7 * s.vertices @ Q.T)
     idx2, owner2 = M.spread_samples(copy, 300)
-    assert len(M._SPREAD) == 1
-    np.testing.assert_array_equal(idx2, M.farthest_vertices(copy, 300))
-    np.testing.assert_array_equal(owner2, owner)
     # fewer samples are the first of more: greedy, so nothing is computed again
     small, _ = M.spread_samples(copy, 120)
+    assert sampled == [] and len(M._SPREAD) == 1
+    np.testing.assert_array_equal(idx2, fps(copy, 300))
+    np.testing.assert_array_equal(owner2, owner)
     np.testing.assert_array_equal(small, idx[:120])
     assert not idx.flags.writeable
     # a plane folded along one of its grid lines keeps every edge length: a new key
@@ -180,7 +183,6 @@ def test_spread_samples_are_kept_for_turned_copies_and_not_for_a_folded_one():
     folded = flat.replace(vertices=np.column_stack([np.minimum(x, 10.0), y,
                                                     np.maximum(x - 10.0, 0.0)]))
     M.spread_samples(flat, 50)
-    np.testing.assert_array_equal(M.spread_samples(folded, 50)[0],
-                                  M.farthest_vertices(folded, 50))
-    assert len(M._SPREAD) == 3
-    assert not np.array_equal(M.farthest_vertices(flat, 50), M.farthest_vertices(folded, 50))
+    np.testing.assert_array_equal(M.spread_samples(folded, 50)[0], fps(folded, 50))
+    assert len(sampled) == 2 and len(M._SPREAD) == 3
+    assert not np.array_equal(fps(flat, 50), fps(folded, 50))
