@@ -30,7 +30,8 @@ import jax.numpy as jnp  # noqa: E402
 from scipy.spatial import cKDTree  # noqa: E402
 
 from fmapjax import evaluate, fmap, geodesics, mesh as M  # noqa: E402
-from fmapjax.pipeline import AxiomaticConfig, match_axiomatic  # noqa: E402
+from fmapjax.config import AxiomaticConfig  # noqa: E402
+from fmapjax.pipeline import match_axiomatic  # noqa: E402
 from fmapjax.spectral import cached_eigenpairs  # noqa: E402
 
 root = common.data_root()

@@ -27,7 +27,7 @@ def data_root() -> Path:
 
 def cache_dir() -> Path:
     """Where the benchmarks cache spectra and geodesics: the command line's cache folder."""
-    from fmapjax.spectral import default_cache_dir
+    from fmapjax.files import default_cache_dir
 
     return default_cache_dir()
 

@@ -31,12 +31,13 @@ import dataclasses
 
 import numpy as np
 
+from fmapjax.config import AxiomaticConfig
 from fmapjax.errors import InputError
 from fmapjax.frames import (HALF_TURN, IDENTITY, Alignment, apply, kabsch, nearest_rotation,
                             rotation_angle)
 from fmapjax.mesh import Mesh, rotation_matrix, spread_samples, vertex_weights
 from fmapjax.model import Model
-from fmapjax.pipeline import (AxiomaticConfig, fmap_energy, match_axiomatic, match_projections)
+from fmapjax.pipeline import fmap_energy, match_axiomatic, match_projections
 from fmapjax.quality import orientation_share
 from fmapjax.spectral import Spectrum
 from fmapjax.data.prepare import Shape, turned

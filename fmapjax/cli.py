@@ -22,7 +22,8 @@ def _demo(args) -> int:
     from fmapjax import evaluate, geodesics
     from fmapjax.data import synthetic
     from fmapjax.mesh import area, normalise
-    from fmapjax.pipeline import AxiomaticConfig, match_axiomatic
+    from fmapjax.config import AxiomaticConfig
+    from fmapjax.pipeline import match_axiomatic
 
     print("fmapjax demo: matching two generated limbs (two poses, different triangulations)")
     s1 = synthetic.limb(args.vertices, angle=0.0, seed=1)
@@ -175,6 +176,8 @@ def _match(args) -> int:
         model = matching.with_frame_search(matching.resolve_partial_models(args.checkpoint),
                                            args.frame_angles, args.any_frame, "--frame-angles")
     for src, tgt, out in jobs:
+        if args.ahead is not None:
+            args.ahead.wait((src, tgt))
         for path in (src, tgt):
             if path not in meshes:
                 meshes[path] = read_mesh(path)
@@ -205,9 +208,79 @@ def _match(args) -> int:
     return 0
 
 
+def _decompose(path: str, k: int, cache_dir: Path) -> None:
+    """Store in `cache_dir` the spectrum `matching.match` asks of the mesh file at `path`
+    (its first k eigenpairs, the mesh in one piece and at unit area, as `match_axiomatic`
+    decomposes it)."""
+    from fmapjax.mesh import normalise, one_piece, read_mesh
+    from fmapjax.spectral import cached_eigenpairs
+
+    cached_eigenpairs(normalise(one_piece(read_mesh(path))[0]), k, cache_dir)
+
+
+def _one_blas_thread() -> None:
+    """Before the second process loads numpy: one BLAS thread, so that it and this
+    process's work share the two cores rather than four spinning threads."""
+    import os
+
+    for name in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ[name] = "1"
+
+
+class _SpectraAhead:
+    """The spectra of the meshes `fmapjax match` will read, decomposed in a process of its
+    own, each into the disk cache, in the order of the pairs: while this process imports
+    JAX and loads its programs (~1.5 s, longer than two 5k-vertex meshes' eigenpairs), and
+    while it matches the pairs before. `wait` blocks until a pair's are stored; the match
+    then reads them from the cache. A mesh the second process fails on (an unreadable file,
+    a cache that takes no files) is left to the match, which decomposes it itself or says
+    what is wrong with it."""
+
+    def __init__(self, pool, futures: dict):
+        self._pool, self._futures = pool, futures
+
+    @classmethod
+    def start(cls, args) -> _SpectraAhead | None:
+        """None where nothing is worth doing ahead: another command than `match`, or
+        --partial (its own spectra), or a platform where the process cannot be forked
+        (spawning one would import as much as this process saves)."""
+        if getattr(args, "command", None) != "match" or args.partial or (
+                sys.platform != "linux"):
+            return None
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        from fmapjax.config import AxiomaticConfig
+
+        try:
+            jobs = _match_jobs(args)
+        except FmapjaxError:
+            return None  # `main` says what is wrong with the arguments
+        # The axiomatic candidate's k (128) covers the model's (110): one decomposition a mesh.
+        k, cache = AxiomaticConfig().k_spectrum, _cache(args)
+        pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("fork"),
+                                   initializer=_one_blas_thread)
+        futures = {}
+        for src, tgt, _ in jobs:
+            for path in (src, tgt):
+                if path not in futures:
+                    futures[path] = pool.submit(_decompose, path, k, cache)
+        return cls(pool, futures)
+
+    def wait(self, paths) -> None:
+        for path in paths:
+            future = self._futures.get(path)
+            if future is not None:
+                future.exception()  # blocks; a failure is the match's to meet and report
+
+    def stop(self) -> None:
+        """Drop the meshes not yet begun (an error ended the run early)."""
+        self._pool.shutdown(wait=False, cancel_futures=True)
+
+
 def _cache(args) -> Path:
     """The command line's cache folder: --cache-dir, else $FMAPJAX_CACHE or ~/.cache/fmapjax."""
-    from fmapjax.spectral import default_cache_dir
+    from fmapjax.files import default_cache_dir
 
     return Path(args.cache_dir) if args.cache_dir else default_cache_dir()
 
@@ -661,7 +734,7 @@ def _keep_compiled_programs(cache_dir) -> None:
     import jax
 
     from fmapjax import programs
-    from fmapjax.spectral import default_cache_dir
+    from fmapjax.files import default_cache_dir
 
     root = Path(cache_dir or default_cache_dir())
     if os.environ.get("FMAPJAX_KEEP_PROGRAMS", "1") != "0":
@@ -675,10 +748,12 @@ def _keep_compiled_programs(cache_dir) -> None:
     jax.config.update("jax_persistent_cache_enable_xla_caches", "none")
 
 
-def main(argv=None) -> int:
+def main(argv=None, ahead: _SpectraAhead | None = None) -> int:
     """Run one command (argv: the arguments, default sys.argv[1:]); returns the exit status.
-    Changes no global state, so a notebook or a test can call it in-process."""
+    Changes no global state, so a notebook or a test can call it in-process. `ahead`:
+    spectra being decomposed in another process, which `match` waits for (`entry`'s)."""
     args = build_parser().parse_args(argv)
+    args.ahead = ahead
     try:
         return args.run(args)
     except FmapjaxError as exc:
@@ -688,11 +763,18 @@ def main(argv=None) -> int:
 
 def entry() -> None:
     """The `fmapjax` executable: `main` in a process of its own, which also keeps XLA's
-    compiled programs between runs (`_keep_compiled_programs`)."""
+    compiled programs between runs (`_keep_compiled_programs`) and, for `match`, has the
+    meshes decomposed in a second process meanwhile (`_SpectraAhead`)."""
     argv = sys.argv[1:]
     args, _ = build_parser().parse_known_args(argv)  # exits here on --help / bad usage
-    _keep_compiled_programs(args.cache_dir)
-    sys.exit(main(argv))
+    ahead = _SpectraAhead.start(args)  # before JAX loads: the second process is forked
+    try:
+        _keep_compiled_programs(args.cache_dir)
+        status = main(argv, ahead)
+    finally:
+        if ahead is not None:
+            ahead.stop()
+    sys.exit(status)
 
 
 if __name__ == "__main__":

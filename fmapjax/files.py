@@ -1,4 +1,6 @@
-"""Writing files so that a crash or a kill never leaves a half-written one behind."""
+"""Files: written so that a crash or a kill never leaves a half-written one behind, and
+the folder the command line caches in. Standard library only, so the CLI reads it before
+anything heavy loads."""
 
 from __future__ import annotations
 
@@ -40,3 +42,9 @@ def atomic_write(path: str | os.PathLike, save) -> None:
 
 def atomic_write_text(path: str | os.PathLike, text: str) -> None:
     atomic_write(path, lambda f: f.write(text.encode()))
+
+
+def default_cache_dir() -> Path:
+    """$FMAPJAX_CACHE, else ~/.cache/fmapjax: where the command line caches. Library calls
+    cache only where they are given a `cache_dir`."""
+    return Path(os.environ.get("FMAPJAX_CACHE", Path.home() / ".cache" / "fmapjax"))

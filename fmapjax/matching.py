@@ -20,13 +20,14 @@ import time
 import numpy as np
 
 from fmapjax import align, pretrained, quality
+from fmapjax.config import AxiomaticConfig
 from fmapjax.data.prepare import Shape
 from fmapjax.errors import InputError
 from fmapjax.frames import HALF_TURN, IDENTITY, Alignment
 from fmapjax.mesh import Mesh, area, one_piece, pieces_above, read_mesh, vertex_weights
 from fmapjax.model import SHIPPED_PARTIAL, Model, is_saved
 from fmapjax.model import load as load_model
-from fmapjax.pipeline import AxiomaticConfig, match_axiomatic
+from fmapjax.pipeline import match_axiomatic
 
 METHODS = ("auto", "learned", "axiomatic")
 # Below this confidence in TGT's frame (`align.learned_rotation`: 1 − E / E_half_turned), the

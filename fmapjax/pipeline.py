@@ -21,45 +21,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from fmapjax import descriptors, fmap, partial, programs, zoomout
-from fmapjax.config import EvalConfig
+from fmapjax.config import AxiomaticConfig, EvalConfig
 from fmapjax.data.prepare import PartialPair, Shape, draw
 from fmapjax.errors import InputError
 from fmapjax.mesh import Mesh, area, normalise, spread_samples, vertex_weights
 from fmapjax.nets.pointnet2 import features
 from fmapjax.spectral import Spectrum, cached_eigenpairs
-
-
-@dataclasses.dataclass(frozen=True)
-class AxiomaticConfig:
-    """Settings of the axiomatic pipeline (pyFM Quickstart's where they exist).
-
-    k: size of the fitted map; k_descr: eigenpairs behind the WKS; n_descr energies, every
-    `descr_step`-th kept. The fit minimises w_descr (descriptor preservation) + w_lap
-    (Laplacian penalty with `mask`, 'resolvent' or 'laplacian') + w_dcomm (commutativity
-    with the descriptors' multiplication operators) + w_orient (with their orientation
-    operators), each term divided by its scale at C = 0 or C = I so the weights are
-    relative. ZoomOut from k to `zoomout_k` in steps of `zoomout_step`, the steps between
-    `zoomout_samples` vertices spread over each shape (0: all; `zoomout.zoomout`), then
-    `bijective_steps` of `zoomout.bijective` with the map fitted the other way (0: none).
-    """
-
-    k: int = 30
-    k_descr: int = 128
-    n_descr: int = 100
-    descr_step: int = 2
-    w_descr: float = 1.0
-    w_lap: float = 0.1
-    w_dcomm: float = 1.0
-    w_orient: float = 1.0
-    mask: str = "resolvent"
-    zoomout_k: int = 110
-    zoomout_step: int = 5
-    zoomout_samples: int = 2000
-    bijective_steps: int = 0
-
-    @property
-    def k_spectrum(self) -> int:
-        return max(self.k, self.k_descr, self.zoomout_k)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)

@@ -118,12 +118,6 @@ def eigenpairs(mesh: Mesh, k: int) -> Spectrum:
 # Cache
 
 
-def default_cache_dir() -> Path:
-    """$FMAPJAX_CACHE, else ~/.cache/fmapjax: where the command line caches. Library calls
-    cache only where they are given a `cache_dir`."""
-    return Path(os.environ.get("FMAPJAX_CACHE", Path.home() / ".cache" / "fmapjax"))
-
-
 def mesh_key(mesh: Mesh, *extra) -> str:
     """Hex digest of what intrinsic quantities (spectra, geodesics) depend on: the
     connectivity and the edge lengths, and any settings in `extra`. Lengths are read to

@@ -98,6 +98,55 @@ def test_the_command_keeps_its_traced_programs_and_gives_the_same_maps(limb_file
     np.testing.assert_array_equal(run("c", keep="0"), first)
 
 
+def test_the_spectra_decomposed_ahead_are_those_the_match_reads(limb_files, tiny_model,
+                                                              tmp_path, monkeypatch):
+    # `fmapjax match` has a second process decompose its meshes into the cache
+    # (cli._decompose); the match must then read every spectrum it needs, computing none:
+    # here a file with a stray piece too, which the match drops before decomposing
+    from fmapjax import spectral
+
+    limb = read_mesh(limb_files[1])
+    stray = np.array([[5.0, 5.0, 5.0], [5.1, 5.0, 5.0], [5.0, 5.1, 5.0]])
+    debris = M.Mesh(np.vstack([limb.vertices, stray]),
+                    np.vstack([limb.faces, limb.n_vertices + np.array([[0, 1, 2]])]))
+    tgt = tmp_path / "with_debris.off"
+    write_mesh(tgt, debris)
+    cache = tmp_path / "cache"
+    for path in (limb_files[0], tgt):
+        cli._decompose(str(path), C.AxiomaticConfig().k_spectrum, cache)
+    assert len(list((cache / "spectra").iterdir())) == 2
+    spectral.clear_memo()
+
+    def again(mesh, k):
+        raise AssertionError(f"{mesh.n_vertices}-vertex mesh decomposed again at k={k}")
+
+    monkeypatch.setattr(spectral, "eigenpairs", again)
+    result = fmapjax.match(limb_files[0], tgt, model=tiny_model, cache_dir=cache)
+    assert result.notes and len(result.p2p_21) == debris.n_vertices
+    assert len(list((cache / "spectra").iterdir())) == 2
+
+
+def test_a_bad_mesh_in_a_pairs_file_keeps_the_maps_before_it(limb_files, tiny_model, tmp_path):
+    # `fmapjax` as users run it: its second process fails on the broken file and says
+    # nothing; the match itself names the file, and the first pair's map is kept
+    import subprocess
+    import sys
+
+    broken = tmp_path / "broken.off"
+    broken.write_text("OFF\n3 1 0\n0 0 0\n1 0 0\n")
+    listing = tmp_path / "pairs.txt"
+    listing.write_text(f"{limb_files[0]} {limb_files[1]}\n{limb_files[0]} {broken}\n")
+    done = subprocess.run([sys.executable, "-m", "fmapjax.cli", "--cache-dir",
+                           str(tmp_path / "cache"), "match", "--pairs", str(listing),
+                           "--checkpoint", str(tiny_model), "--out", str(tmp_path / "out")],
+                          capture_output=True, text=True, timeout=600)
+    assert done.returncode == 2, done.stderr[-2000:]
+    assert "broken.off" in done.stderr and "Traceback" not in done.stderr, done.stderr[-2000:]
+    first = tmp_path / "out" / f"{limb_files[0].stem}__{limb_files[1].stem}.npy"
+    assert np.load(first).shape == (read_mesh(limb_files[1]).n_vertices,)
+    assert not list((tmp_path / "out").glob("*broken*"))
+
+
 def test_library_match_errors_name_the_argument(limb_files):
     with pytest.raises(InputError, match="method='lerned'"):
         fmapjax.match(*limb_files, method="lerned")
