@@ -8,6 +8,7 @@ Heavy modules (jax, libigl) load inside each command, so `fmapjax --help` stays 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from pathlib import Path
@@ -48,8 +49,6 @@ def _demo(args) -> int:
 def _writable_folder(folder: Path, flag: str) -> Path:
     """`folder`, created if need be and checked to take files before any work; errors
     name the command-line `flag` it came from."""
-    import os
-
     try:
         folder.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
@@ -218,13 +217,23 @@ def _decompose(path: str, k: int, cache_dir: Path) -> None:
     cached_eigenpairs(normalise(one_piece(read_mesh(path))[0]), k, cache_dir)
 
 
-def _one_blas_thread() -> None:
-    """Before the second process loads numpy: one BLAS thread, so that it and this
-    process's work share the two cores rather than four spinning threads."""
-    import os
-
+def _decompose_all(paths: list[str], k: int, cache_dir: Path, done) -> None:
+    """The second process of `_SpectraAhead`: `_decompose` each of `paths` in turn, sending
+    each path on the connection `done` once it is stored or has failed. Set up before it
+    loads numpy: one BLAS thread, so that it and the first process share the two cores
+    rather than four spinning threads."""
     for name in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ[name] = "1"
+    for path in paths:
+        try:
+            _decompose(path, k, cache_dir)
+        except Exception:
+            pass  # the match meets the same failure and reports it
+        try:
+            done.send(path)
+        except OSError:  # the first process is gone
+            return
+    done.close()
 
 
 class _SpectraAhead:
@@ -236,8 +245,8 @@ class _SpectraAhead:
     a cache that takes no files) is left to the match, which decomposes it itself or says
     what is wrong with it."""
 
-    def __init__(self, pool, futures: dict):
-        self._pool, self._futures = pool, futures
+    def __init__(self, process, reader):
+        self._process, self._reader, self._done = process, reader, set()
 
     @classmethod
     def start(cls, args) -> _SpectraAhead | None:
@@ -248,7 +257,7 @@ class _SpectraAhead:
                 sys.platform != "linux"):
             return None
         import multiprocessing
-        from concurrent.futures import ProcessPoolExecutor
+        import signal
 
         from fmapjax.config import AxiomaticConfig
 
@@ -256,26 +265,36 @@ class _SpectraAhead:
             jobs = _match_jobs(args)
         except FmapjaxError:
             return None  # `main` says what is wrong with the arguments
+        paths = list(dict.fromkeys(path for src, tgt, _ in jobs for path in (src, tgt)))
         # The axiomatic candidate's k (128) covers the model's (110): one decomposition a mesh.
         k, cache = AxiomaticConfig().k_spectrum, _cache(args)
-        pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("fork"),
-                                   initializer=_one_blas_thread)
-        futures = {}
-        for src, tgt, _ in jobs:
-            for path in (src, tgt):
-                if path not in futures:
-                    futures[path] = pool.submit(_decompose, path, k, cache)
-        return cls(pool, futures)
+        fork = multiprocessing.get_context("fork")
+        reader, writer = fork.Pipe(duplex=False)
+        process = fork.Process(target=_decompose_all, args=(paths, k, cache, writer),
+                               daemon=True)
+        # Forked with Ctrl-C ignored: the first process answers it, and stops this one.
+        answer = signal.signal(signal.SIGINT, signal.SIG_IGN)
+        try:
+            process.start()
+        finally:
+            signal.signal(signal.SIGINT, answer)
+        writer.close()  # this process's copy: the reader then sees the end when the other exits
+        return cls(process, reader)
 
     def wait(self, paths) -> None:
-        for path in paths:
-            future = self._futures.get(path)
-            if future is not None:
-                future.exception()  # blocks; a failure is the match's to meet and report
+        """Block until each of `paths` is stored or failed, or the second process is gone."""
+        while not self._done.issuperset(paths):
+            try:
+                self._done.add(self._reader.recv())
+            except EOFError:  # it ended (or was killed): the match decomposes what is left
+                self._done.update(paths)
 
     def stop(self) -> None:
-        """Drop the meshes not yet begun (an error ended the run early)."""
-        self._pool.shutdown(wait=False, cancel_futures=True)
+        """End the second process now (its files are written whole or not at all)."""
+        if self._process.is_alive():
+            self._process.terminate()
+        self._process.join()
+        self._reader.close()
 
 
 def _cache(args) -> Path:
@@ -350,8 +369,6 @@ def _train(args) -> int:
 
     if args.devices is not None:
         args.set = [*(args.set or []), f"train.devices={args.devices}"]
-    import os
-
     if (args.coordinator or args.processes is not None or args.process_id is not None
             or os.environ.get("JAX_COORDINATOR_ADDRESS") or os.environ.get("FMAPJAX_PROCESSES")):
         train.join_processes(None if args.coordinator == "auto" else args.coordinator,
@@ -729,8 +746,6 @@ def _keep_compiled_programs(cache_dir) -> None:
     5000-vertex meshes on the 2-core CPU took 26–29 s without the cache, ~22 s keeping only
     those over JAX's default 1 s, 11–12 s keeping all (docs/RESULTS.md); ~5 MB for the 20
     programs of one match."""
-    import os
-
     import jax
 
     from fmapjax import programs
@@ -771,6 +786,13 @@ def entry() -> None:
     try:
         _keep_compiled_programs(args.cache_dir)
         status = main(argv, ahead)
+    except KeyboardInterrupt:
+        # Every file is written whole or not at all (fmapjax.files), so leave at once: an
+        # interpreter's normal exit waits on XLA's running work and can crash inside it.
+        print(f"fmapjax {args.command}: interrupted", file=sys.stderr, flush=True)
+        if ahead is not None:
+            ahead.stop()
+        os._exit(130)
     finally:
         if ahead is not None:
             ahead.stop()
