@@ -112,6 +112,7 @@ def test_the_spectra_decomposed_ahead_are_those_the_match_reads(limb_files, tiny
     tgt = tmp_path / "with_debris.off"
     write_mesh(tgt, debris)
     cache = tmp_path / "cache"
+    spectral.clear_memo()  # as in the forked process: nothing decomposed yet
     for path in (limb_files[0], tgt):
         cli._decompose(str(path), C.AxiomaticConfig().k_spectrum, cache)
     assert len(list((cache / "spectra").iterdir())) == 2
