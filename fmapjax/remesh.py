@@ -155,15 +155,16 @@ def isotropic(mesh: Mesh, n_vertices: int, iterations: int = 10) -> Mesh:
 def anisotropic(mesh: Mesh, coarse_faces: int, axis: int = 0, times: int = 2) -> Mesh:
     """`mesh` coarse on one side and dense on the other: decimated to `coarse_faces`
     faces (libigl, edge collapses), then the faces whose centroid lies above the median
-    along `axis` refined `times` times (`refine`): 4**times denser there."""
+    along `axis` refined `times` times (`refine`): 4**times denser there. Where libigl's
+    decimation fails, the coarse mesh is `isotropic`'s at coarse_faces / 2 vertices."""
     import igl
 
     V, F, _, _ = igl.decimate(mesh.vertices.astype(np.float64), mesh.faces.astype(np.int64),
                               int(coarse_faces))
-    if len(F) == 0:  # libigl gives up on non-manifold edges, and says nothing
-        raise MeshError(f"{mesh.name or 'mesh'}: libigl's decimation failed "
-                        f"({nonmanifold_edge_count(mesh.faces)} non-manifold edges)")
-    out = validate(V, F, name=f"anisotropic({coarse_faces})")
+    # libigl gives up on some meshes and says nothing: empty arrays (4 of SCAPE_a's 20
+    # shapes, even without their non-manifold edges: docs/RESULTS.md)
+    out = (validate(V, F, name=f"anisotropic({coarse_faces})") if len(F) else
+           isotropic(mesh, coarse_faces // 2))
     cut = np.median(out.vertices[:, axis])
     for _ in range(times):
         centroid = out.vertices[out.faces].mean(1)[:, axis]

@@ -80,3 +80,22 @@ def test_manifold_drops_the_faces_at_a_shared_edge(limb):
     assert len(fixed.faces) == len(limb.faces) - 2  # the edge's three faces, less the fin's
     assert fixed.n_vertices == limb.n_vertices  # the fin's tip went with it
     assert remesh.manifold(limb) is limb
+
+
+@pytest.mark.parametrize("decimation", ["libigl", "fails"])
+def test_anisotropic_is_dense_on_one_side_even_where_decimation_fails(limb, decimation,
+                                                                     monkeypatch):
+    # libigl's decimation returns empty arrays on 4 of SCAPE_a's shapes; the coarse mesh
+    # then comes from the isotropic remesher
+    import igl
+
+    if decimation == "fails":
+        pytest.importorskip("gpytoolbox")
+        monkeypatch.setattr(igl, "decimate", lambda V, F, n: (np.zeros((0, 3)),
+                                                              np.zeros((0, 3), int), None, None))
+    out = remesh.anisotropic(limb, 800, axis=0, times=2)
+    # 16x denser above the median x (4**2); the surface kept, to the chords of a coarse
+    # copy of a thin limb (3.3% of its area lost at 400 vertices)
+    assert remesh.density_ratio(out, axis=0) > 8
+    assert abs(M.area(out) / M.area(limb) - 1) < 0.05
+    assert closed_manifold(out) == closed_manifold(limb)
