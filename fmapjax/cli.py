@@ -266,7 +266,8 @@ class _SpectraAhead:
         except FmapjaxError:
             return None  # `main` says what is wrong with the arguments
         paths = list(dict.fromkeys(path for src, tgt, _ in jobs for path in (src, tgt)))
-        # The axiomatic candidate's k (128) covers the model's (110): one decomposition a mesh.
+        # The axiomatic candidate's k (128) covers the shipped model's (110): one
+        # decomposition a mesh (a model asking for more decomposes again, in the match).
         k, cache = AxiomaticConfig().k_spectrum, _cache(args)
         fork = multiprocessing.get_context("fork")
         reader, writer = fork.Pipe(duplex=False)
