@@ -27,6 +27,7 @@ features at corresponding points of TGT and each variant, relative to the spatia
 varying part of TGT's features (`relative_gap`), over 3 TGT shapes.
 """
 import argparse
+import dataclasses
 import json
 import sys
 import time
@@ -60,8 +61,6 @@ from fmapjax.frames import IDENTITY, rotation_angle  # noqa: E402
 root = common.data_root()
 model = MD.load(args.model)
 if args.points:
-    import dataclasses
-
     model = dataclasses.replace(model, config=dataclasses.replace(
         model.config, eval=dataclasses.replace(model.config.eval, points=args.points)))
 
@@ -185,7 +184,9 @@ def match_table():
                 row = {"dataset": dataset, "src": src_name, "tgt": tgt_name, "variant": v,
                        "n_tgt": copy.n_vertices, **err, "chosen": r.method,
                        "tgt_frame": f"{r.alignment_tgt.method} {r.alignment_tgt.confidence:.2f}",
-                       "frame_vs_original": turn, "seconds": round(wall, 1)}
+                       "frame_vs_original": turn, "seconds": round(wall, 1),
+                       # what the chooser read of each candidate, to test other rules on
+                       "scores": {n: dataclasses.asdict(sc) for n, sc in r.scores.items()}}
                 rows.append(row)
                 if args.out:  # as it goes: a later failure keeps what was measured
                     Path(args.out).write_text(json.dumps(rows, indent=1))
