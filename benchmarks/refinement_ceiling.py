@@ -11,7 +11,9 @@ the starting maps at the model's k named by --starts: the learned C12 (the model
 features and solve, before ZoomOut) and the ground truth's (C12 = evecs_trans2[:k]
 evecs1[p2p_21], each vertex of TGT taking the SRC match of its nearest ground-truth
 point), each refined by ZoomOut under every --settings entry: K_FINAL:STEP, or a
-schedule K1:STEP1/K2:STEP2/... (steps of STEP1 up to K1, then of STEP2 up to K2).
+schedule K1:STEP1/K2:STEP2/... (steps of STEP1 up to K1, then of STEP2 up to K2). The
+start `truth-final` is no refinement: the ground truth's functional map at each
+setting's K_FINAL read by nearest neighbours once, what that basis can carry.
 Mean geodesic error ×100 on unit-area SRC (Dijkstra), as Table 1 reads it. The ground
 truth's row is the ceiling of the refinement: no network can start it better. Last row:
 the median wall time of one ZoomOut (the first pair, which compiles, left out).
@@ -32,14 +34,15 @@ ap.add_argument("--pairs", type=int, default=20)
 ap.add_argument("--seed", type=int, default=0)
 ap.add_argument("--settings", nargs="+", default=["110:5", "110:1", "150:5", "200:5"])
 ap.add_argument("--split", choices=["train", "test"], default="test")
-ap.add_argument("--starts", nargs="+", choices=["truth", "learned"], default=["truth", "learned"])
+ap.add_argument("--starts", nargs="+", choices=["truth", "learned", "truth-final"],
+                default=["truth", "learned"])
 args = ap.parse_args()
 warnings.simplefilter("ignore")
 
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-from fmapjax import evaluate, geodesics, model as MD, zoomout  # noqa: E402
+from fmapjax import evaluate, fmap, geodesics, model as MD, zoomout  # noqa: E402
 from fmapjax.data import datasets as D  # noqa: E402
 from fmapjax.data.prepare import alignments_for, prepare_shape  # noqa: E402
 
@@ -71,8 +74,15 @@ def shape(name: str):
 print(f"benchmarks/refinement_ceiling.py {' '.join(sys.argv[1:])}; model {model.label}; "
       f"{common.machine()}")
 columns = [(start, s) for start in args.starts for s in settings]
-print("| pair | " + " | ".join(f"{start} → " + ", ".join(f"{k} in steps of {st}" for k, st in s)
-                             for start, s in columns) + " |")
+
+
+def heading(start: str, schedule) -> str:
+    if start == "truth-final":
+        return f"the truth's C at {schedule[-1][0]}, nearest neighbours once"
+    return f"{start} → " + ", ".join(f"{k} in steps of {st}" for k, st in schedule)
+
+
+print("| pair | " + " | ".join(heading(start, s) for start, s in columns) + " |")
 print("|---|" + "---|" * len(columns))
 errors = {c: [] for c in columns}
 seconds = {c: [] for c in columns}
@@ -84,12 +94,16 @@ for a, b in pairs:
     starts = {"truth": lambda: common.truth_fmap(s1, s2, vts[a], vts[b], k0),
               "learned": lambda: jnp.asarray(model.match(s1, s2, refine=False,
                                                          feats=(feats[a], feats[b]))[0])}
-    starts = {s: starts[s]() for s in args.starts}
+    starts = {s: starts[s]() for s in args.starts if s != "truth-final"}
     for start, schedule in columns:
         t = time.perf_counter()
-        C12 = starts[start]
-        for k, step in schedule:
-            C12, p2p = zoomout.zoomout(C12, e1, e2, et2, k, step)
+        if start == "truth-final":
+            k = schedule[-1][0]
+            p2p = fmap.to_p2p(common.truth_fmap(s1, s2, vts[a], vts[b], k), e1, e2)
+        else:
+            C12 = starts[start]
+            for k, step in schedule:
+                C12, p2p = zoomout.zoomout(C12, e1, e2, et2, k, step)
         p2p = np.asarray(p2p)
         seconds[(start, schedule)].append(time.perf_counter() - t)
         errors[(start, schedule)].append(
