@@ -13,7 +13,7 @@ evecs1[p2p_21], each vertex of TGT taking the SRC match of its nearest ground-tr
 point), each refined by ZoomOut under every --settings entry: K_FINAL:STEP, or a
 schedule K1:STEP1/K2:STEP2/... (steps of STEP1 up to K1, then of STEP2 up to K2). The
 start `truth-final` is no refinement: the ground truth's functional map at each
-setting's K_FINAL read by nearest neighbours once, what that basis can carry.
+distinct K_FINAL of the settings read by nearest neighbours once, what that basis can carry.
 Mean geodesic error ×100 on unit-area SRC (Dijkstra), as Table 1 reads it. The ground
 truth's row is the ceiling of the refinement: no network can start it better. Last row:
 the median wall time of one ZoomOut (the first pair, which compiles, left out).
@@ -73,7 +73,17 @@ def shape(name: str):
 
 print(f"benchmarks/refinement_ceiling.py {' '.join(sys.argv[1:])}; model {model.label}; "
       f"{common.machine()}")
-columns = [(start, s) for start in args.starts for s in settings]
+
+
+def schedules(start: str):
+    """--settings for a refinement; for `truth-final`, one column per distinct K_FINAL
+    (nothing else of a setting changes what it reads)."""
+    if start != "truth-final":
+        return settings
+    return [((k, 0),) for k in dict.fromkeys(s[-1][0] for s in settings)]
+
+
+columns = [(start, s) for start in args.starts for s in schedules(start)]
 
 
 def heading(start: str, schedule) -> str:
