@@ -602,9 +602,10 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--method", default=None,
                    choices=["auto", "learned", "axiomatic", "partial"],
                    help="auto (the default for full shapes): with a model (given or shipped), "
-                        "both the learned and the axiomatic map, keeping the better by an "
-                        "intrinsic score (orientation kept, then the functional map's "
-                        "orthogonality; fmapjax.quality); without one, axiomatic. With "
+                        "both the learned and the axiomatic map, keeping the learned one "
+                        "unless the axiomatic one keeps orientation and is both nearer "
+                        "orthogonal and more rigid (fmapjax.quality); without one, "
+                        "axiomatic. With "
                         "--partial: partial (the default), the partial models' map; auto "
                         "also runs the full-shape matcher when TGT has at least half of "
                         "SRC's area and keeps the better map by orientation kept, then "

@@ -124,7 +124,8 @@ class EvalConfig:
     `zoomout.sizes`), the steps between `zoomout_samples` vertices spread over each shape
     and only the last map over all (0: every step over all; `zoomout.zoomout`), then
     `bijective_steps` of `zoomout.bijective` with the map solved the other way from the
-    same features (0: none; full shapes only). Partial models only, `frame_angles`: degrees
+    same features, between the same samples and one last step over all (0: none; full
+    shapes only). Partial models only, `frame_angles`: degrees
     of the turns about x, y and z that
     `pipeline.search_partial_frame` tries on the partial shape's network input, keeping the
     frame whose refined map is least distorted (empty: the input as it is); `frame_any`:
@@ -155,7 +156,8 @@ class AxiomaticConfig:
     operators), each term divided by its scale at C = 0 or C = I so the weights are
     relative. ZoomOut from k to `zoomout_k` in steps of `zoomout_step`, the steps between
     `zoomout_samples` vertices spread over each shape (0: all; `zoomout.zoomout`), then
-    `bijective_steps` of `zoomout.bijective` with the map fitted the other way (0: none).
+    `bijective_steps` of `zoomout.bijective` with the map fitted the other way, between the
+    same samples (0: none).
     """
 
     k: int = 30

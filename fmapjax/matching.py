@@ -39,14 +39,15 @@ METHODS = ("auto", "learned", "axiomatic")
 # was right (4.57; its half turn, 53.4, keeps more orientation but distorts more)
 # (docs/RESULTS.md).
 HALF_TURN_CHECK_BELOW = 0.15
-# The default chooses between its learned and axiomatic maps by the orthogonality of each
-# map's functional map (`quality.fmap_orthogonality`) among those that keep orientation,
-# not by their geodesic distortion, whose near ties kept axiomatic maps 14–17 worse on two
-# SCAPE_a test pairs (learned 4.12 and 9.48). Chosen on training pairs through the CLI's
-# path (SCAPE_a's, which the FAUST_r model never saw, 15.62 → 14.84; FAUST_r's 4.97 →
-# 5.00), then held out: FAUST_r's 40 test pairs 2.02 → 2.00, F on SCAPE_a's 20 12.59 →
-# 11.03 (docs/RESULTS.md).
-CHOOSE_BY = "orthogonality"
+# The default keeps its learned map unless the axiomatic map is both more orthogonal
+# (`quality.fmap_orthogonality`) and more rigid (`quality.rigid_residual`), among the maps
+# that keep orientation ('dominance'). Orthogonality alone (the rule until 2026-12-24)
+# handed 18 of SCAPE_a's 45 training pairs to the axiomatic map, several of them wrongly;
+# through the CLI's path: SCAPE_a train 11.77 → 11.61, FAUST_r train 5.01 → 5.01, then
+# held out: SCAPE_a test (20) 11.00 → 10.93, FAUST_r test (40) 2.00 → 2.00. Orthogonality
+# had replaced geodesic distortion, whose near ties kept axiomatic maps 14–17 worse on two
+# SCAPE_a test pairs (docs/RESULTS.md, docs/LAB_NOTES.md).
+CHOOSE_BY = "dominance"
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -275,20 +276,23 @@ def _agreement_check(model: Model, src: Mesh, tgt: Mesh, learned: _Learned, feat
 
 def _candidate_score(p2p_21: np.ndarray, learned: _Learned) -> quality.Score:
     """What the chooser reads of one candidate map between the learned path's prepared
-    shapes: orientation, and `CHOOSE_BY` (the geodesic distortion, ~0.15 s a map on
-    FAUST_r, only where that is it)."""
+    shapes: orientation, and what `CHOOSE_BY` reads (the geodesic distortion, ~0.15 s a
+    map on FAUST_r, only where that is it)."""
     s1, s2 = learned.s1, learned.s2
     if CHOOSE_BY == "distortion":
         return quality.score(p2p_21, s1.mesh, s2.mesh)
     return quality.Score(quality.orientation_share(p2p_21, s1.mesh, s2.mesh),
                          orthogonality=quality.fmap_orthogonality(p2p_21, s1.evecs,
-                                                                  s2.evecs_trans))
+                                                                  s2.evecs_trans),
+                         rigidity=quality.rigid_residual(p2p_21, s1.mesh, s2.mesh)
+                         if CHOOSE_BY == "dominance" else None)
 
 
 def _score_line(sc: quality.Score) -> str:
     return ", ".join([f"orientation kept {sc.orientation:.2f}"]
                      + [f"{name} {getattr(sc, name):.3f}" for name in ("distortion",
-                                                                      "orthogonality")
+                                                                      "orthogonality",
+                                                                      "rigidity")
                         if getattr(sc, name) is not None])
 
 

@@ -165,15 +165,17 @@ def match_axiomatic(mesh1: Mesh, mesh2: Mesh, config: AxiomaticConfig = Axiomati
     C12_zo = p2p_21_zo = None
     if refine:
         t0 = time.perf_counter()
+        ab = zoomout_samples(mesh1, mesh2, config.zoomout_samples)
         C12_zo, p2p_21_zo = zoomout.zoomout(
             C12, evecs1, evecs2, fmap.on_device(s2.evecs_trans), config.zoomout_k,
-            config.zoomout_step, zoomout_samples(mesh1, mesh2, config.zoomout_samples))
+            config.zoomout_step, ab)
         if C21 is not None:
+            ba = zoomout_samples(mesh2, mesh1, config.zoomout_samples)
             p2p_12_zo = zoomout.zoomout(
                 C21, evecs2, evecs1, fmap.on_device(s1.evecs_trans), config.zoomout_k,
-                config.zoomout_step, zoomout_samples(mesh2, mesh1, config.zoomout_samples))[1]
+                config.zoomout_step, ba)[1]
             p2p_21_zo = refine_bijective(p2p_21_zo, p2p_12_zo, s1, s2, config.zoomout_k,
-                                         config.bijective_steps)
+                                         config.bijective_steps, bijective_samples(ab, ba))
             C12_zo = fmap.from_p2p(fmap.on_device(p2p_21_zo), evecs1[:, :config.zoomout_k],
                                    fmap.on_device(s2.evecs_trans[:config.zoomout_k]))
         p2p_21_zo = np.asarray(p2p_21_zo)
@@ -232,24 +234,35 @@ def match_features(feats1, spec1, feats2, spec2, k: int, options: EvalConfig = E
     def samples(a, b):
         return zoomout_samples(a.mesh, b.mesh, count) if count else None
 
+    ab = samples(spec1, spec2)
     C12, p2p, p2p_zo = match_projections(A, spec1, B, spec2, options,
-                                         options.zoomout_k if refine else None,
-                                         samples=samples(spec1, spec2))
+                                         options.zoomout_k if refine else None, samples=ab)
     if refine and options.bijective_steps:  # C21 from the same features, the other way
+        ba = samples(spec2, spec1)
         p2p_12_zo = match_projections(B, spec2, A, spec1, options, options.zoomout_k,
-                                      samples=samples(spec2, spec1))[2]
+                                      samples=ba)[2]
         p2p_zo = refine_bijective(p2p_zo, p2p_12_zo, spec1, spec2, options.zoomout_k,
-                                  options.bijective_steps)
+                                  options.bijective_steps, bijective_samples(ab, ba))
     return C12, p2p, p2p_zo
 
 
-def refine_bijective(p2p_21, p2p_12, spec1, spec2, k: int, steps: int) -> np.ndarray:
+def bijective_samples(ab: tuple | None, ba: tuple | None) -> tuple | None:
+    """`zoomout.bijective`'s samples (idx1, idx2, mass1, mass2) from the two ZoomOuts'
+    `zoomout_samples`: ab of mesh1 → mesh2 (idx1, idx2, mass2), ba of mesh2 → mesh1
+    (idx2, idx1, mass1); None where they are None (every vertex)."""
+    return None if ab is None else (ab[0], ab[1], ba[2], ab[2])
+
+
+def refine_bijective(p2p_21, p2p_12, spec1, spec2, k: int, steps: int,
+                     samples: tuple | None = None) -> np.ndarray:
     """p2p_21 (n2,) after `steps` of `zoomout.bijective` at size k with p2p_12 (n1,), both
     0-based and ZoomOut's results each way; spec1, spec2: `Spectrum`s or `Shape`s with at
-    least k eigenpairs."""
+    least k eigenpairs; samples: as `bijective_samples` gives them, or None (every
+    vertex)."""
     return np.asarray(zoomout.bijective(
         p2p_21, p2p_12, fmap.on_device(spec1.evecs[:, :k]), fmap.on_device(spec2.evecs[:, :k]),
-        fmap.on_device(spec1.evecs_trans[:k]), fmap.on_device(spec2.evecs_trans[:k]), steps)[0])
+        fmap.on_device(spec1.evecs_trans[:k]), fmap.on_device(spec2.evecs_trans[:k]), steps,
+        samples=samples)[0])
 
 
 def fmap_energy(A, spec1, B, spec2, options: EvalConfig = EvalConfig()) -> float:

@@ -15,9 +15,15 @@ Used where several candidate maps exist for one pair (the learned and the axioma
   eigenfunctions is from orthogonal; 0 for an area-preserving bijection. A map that
   piles part of one shape onto another part moves area and is far from it.
 
+- `rigid_residual` (full shapes): how far the map is from moving the surface rigidly; it
+  grows with the pose change and with the map's mistakes. Frame-free, but it favours maps
+  read from the coordinates (a learned map sends points near where they are, right or
+  wrong), so it is read beside orthogonality, never alone.
+
 `choose` keeps the candidate of lowest distortion (or, `by="orthogonality"`, of the
-lowest orthogonality residual: `fmapjax.matching`'s full-shape chooser) among those that
-keep orientation.
+lowest orthogonality residual) among those that keep orientation; `by="dominance"`
+(`fmapjax.matching`'s full-shape chooser) keeps the first-named unless another is lower
+on both orthogonality and rigid residual.
 Conventions: p2p_21 (n2,) 0-based, vertex of shape 1 for each vertex of shape 2.
 """
 
@@ -28,7 +34,7 @@ import dataclasses
 import numpy as np
 
 from fmapjax.geodesics import distances
-from fmapjax.mesh import Mesh, face_areas, farthest_vertices
+from fmapjax.mesh import Mesh, face_areas, farthest_vertices, vertex_weights
 
 
 def vertex_normals(mesh: Mesh) -> np.ndarray:
@@ -93,15 +99,30 @@ def fmap_orthogonality(p2p_21: np.ndarray, evecs1: np.ndarray, evecs_trans2: np.
     return float(np.sum((C.T @ C - np.eye(k)) ** 2) / k)
 
 
+def rigid_residual(p2p_21: np.ndarray, mesh1: Mesh, mesh2: Mesh) -> float:
+    """RMS distance, over mesh2's area, between mesh2's vertices moved by the best rigid
+    motion (Kabsch, vertices weighted by their areas) and their images p2p_21 on mesh1:
+    0 where the map moves mesh2 onto mesh1 rigidly, in any frame. Meshes at the same scale
+    (e.g. both unit area)."""
+    w = vertex_weights(mesh2)
+    x, y = mesh2.vertices, mesh1.vertices[np.asarray(p2p_21, dtype=np.int64)]
+    x, y = x - w @ x, y - w @ y
+    U, _, Vt = np.linalg.svd((x * w[:, None]).T @ y)
+    d = np.sign(np.linalg.det(U @ Vt))  # a rotation, never a reflection
+    R = U @ np.diag([1.0, 1.0, d]) @ Vt  # x R ≈ y
+    return float(np.sqrt(w @ ((x @ R - y) ** 2).sum(1)))
+
+
 @dataclasses.dataclass(frozen=True)
 class Score:
-    """The chooser's reading of one candidate map: `orientation_share`, and
-    `geodesic_distortion` or `fmap_orthogonality`, or both (None: not computed; `choose`
-    reads the one it is asked by)."""
+    """The chooser's reading of one candidate map: `orientation_share`, and any of
+    `geodesic_distortion`, `fmap_orthogonality` and `rigid_residual` (None: not computed;
+    `choose` reads what it is asked by)."""
 
     orientation: float
     distortion: float | None = None
     orthogonality: float | None = None
+    rigidity: float | None = None
 
     @property
     def keeps_orientation(self) -> bool:
@@ -119,10 +140,17 @@ def score(p2p_21: np.ndarray, mesh1: Mesh, mesh2: Mesh, samples: int = 100) -> S
 
 
 def choose(scores: dict[str, Score], by: str = "distortion") -> str:
-    """The name of the chosen candidate among {name: `score` of its map p2p_21}: the lowest
-    `by` ('distortion' or 'orthogonality', which every score must then hold) among the
-    candidates that keep orientation (all if none does). Ties go to the first named."""
-    if by not in ("distortion", "orthogonality"):
-        raise ValueError(f"by={by!r}: use 'distortion' or 'orthogonality'")
+    """The name of the chosen candidate among {name: `score` of its map p2p_21}, among the
+    candidates that keep orientation (all if none does): the lowest `by` ('distortion' or
+    'orthogonality', which every score must then hold), ties to the first named; or, by
+    'dominance', the first of them unless others are lower on both orthogonality and
+    rigidity, then the most orthogonal of those."""
+    if by not in ("distortion", "orthogonality", "dominance"):
+        raise ValueError(f"by={by!r}: use 'distortion', 'orthogonality' or 'dominance'")
     pool = [n for n in scores if scores[n].keeps_orientation] or list(scores)
-    return min(pool, key=lambda n: getattr(scores[n], by))
+    if by != "dominance":
+        return min(pool, key=lambda n: getattr(scores[n], by))
+    first = scores[pool[0]]
+    better = [n for n in pool[1:] if scores[n].orthogonality < first.orthogonality
+              and scores[n].rigidity < first.rigidity]
+    return min(better, key=lambda n: scores[n].orthogonality) if better else pool[0]

@@ -99,21 +99,38 @@ def zoomout(C12: jax.Array, evecs1: jax.Array, evecs2: jax.Array, evecs_trans2: 
 
 
 @programs.kept(static_argnames=("iterations", "chunk1", "chunk2"))
-def _bijective(p2p_21, p2p_12, evecs1, evecs2, evecs_trans1, evecs_trans2, root_w, iterations,
-               chunk1, chunk2):
-    for _ in range(iterations):
-        C12 = from_p2p(p2p_21, evecs1, evecs_trans2)
-        C21 = from_p2p(p2p_12, evecs2, evecs_trans1)
+def _bijective(C12, C21, evecs1, evecs2, evecs_trans1, evecs_trans2, root_w, n1, n2,
+               iterations, chunk1, chunk2):
+    # from the maps' C12, C21: `iterations` rounds of the two queries, the maps' Cs taken
+    # again between rounds; rows past n1, n2 are padding (`pad_rows`), never matched
+    for i in range(iterations):
         p2p_21 = nn_query(jnp.concatenate([evecs1 @ C12.T, root_w * (evecs1 @ C21)], 1),
-                          jnp.concatenate([evecs2, root_w * evecs2], 1), chunk=chunk1)
+                          jnp.concatenate([evecs2, root_w * evecs2], 1), chunk=chunk1,
+                          n_valid=n1)
         p2p_12 = nn_query(jnp.concatenate([evecs2 @ C21.T, root_w * (evecs2 @ C12)], 1),
-                          jnp.concatenate([evecs1, root_w * evecs1], 1), chunk=chunk2)
+                          jnp.concatenate([evecs1, root_w * evecs1], 1), chunk=chunk2,
+                          n_valid=n2)
+        if i + 1 < iterations:
+            C12 = from_p2p(p2p_21, evecs1, evecs_trans2)
+            C21 = from_p2p(p2p_12, evecs2, evecs_trans1)
     return p2p_21, p2p_12
+
+
+def _bijective_rounds(C12, C21, evecs1, evecs2, evecs_trans1, evecs_trans2, root_w,
+                      iterations):
+    n1, n2 = evecs1.shape[0], evecs2.shape[0]
+    e1, e2 = pad_rows(evecs1), pad_rows(evecs2)
+    p2p_21, p2p_12 = _bijective(C12, C21, e1, e2, pad_rows(evecs_trans1, axis=1),
+                                pad_rows(evecs_trans2, axis=1), root_w, jnp.int32(n1),
+                                jnp.int32(n2), iterations=iterations,
+                                chunk1=default_chunk(e1.shape[0]),
+                                chunk2=default_chunk(e2.shape[0]))
+    return unpad_rows(p2p_21, n2), unpad_rows(p2p_12, n1)
 
 
 def bijective(p2p_21: jax.Array, p2p_12: jax.Array, evecs1: jax.Array, evecs2: jax.Array,
               evecs_trans1: jax.Array, evecs_trans2: jax.Array, iterations: int,
-              weight: float = 1.0) -> tuple[jax.Array, jax.Array]:
+              weight: float = 1.0, samples=None) -> tuple[jax.Array, jax.Array]:
     """Refine the two point maps p2p_21 (n2,) and p2p_12 (n1,) (0-based) together at the
     bases' size k: evecs1 (n1, k), evecs2 (n2, k), evecs_trans1 (k, n1), evecs_trans2
     (k, n2).
@@ -121,7 +138,12 @@ def bijective(p2p_21: jax.Array, p2p_12: jax.Array, evecs1: jax.Array, evecs2: j
     Each of `iterations` steps takes C12 = evecs_trans2 evecs1[p2p_21] and C21 likewise,
     then p2p_21[i] = argmin_j ‖Φ1_j C12ᵀ − Φ2_i‖² + weight ‖Φ1_j C21 − Φ2_i‖² (ZoomOut's
     coupling, and bijectivity: Π21 Φ1 C21 = Φ2 C12 C21 ≈ Φ2), and p2p_12 symmetrically:
-    Ren et al. 2021's coupling and bijectivity energies. Returns (p2p_21, p2p_12).
+    Ren et al. 2021's coupling and bijectivity energies.
+    samples: None (every step over all vertices), or (idx1 (m1,), idx2 (m2,), mass1 (m1,),
+    mass2 (m2,)): the steps between those rows (spread vertices, each weighing the area it
+    stands for, as `zoomout` takes them), the given maps read at them first, and one
+    last step over every vertex from the samples' maps.
+    Returns (p2p_21, p2p_12).
     """
     k = evecs1.shape[1]
     if evecs2.shape[1] != k or evecs_trans1.shape[0] != k or evecs_trans2.shape[0] != k:
@@ -129,7 +151,20 @@ def bijective(p2p_21: jax.Array, p2p_12: jax.Array, evecs1: jax.Array, evecs2: j
                          f"{evecs2.shape[1]}, {evecs_trans1.shape[0]}, {evecs_trans2.shape[0]}")
     if iterations < 1 or weight < 0:
         raise InputError(f"need iterations ≥ 1 and weight ≥ 0, got {iterations}, {weight}")
-    return _bijective(on_device(p2p_21), on_device(p2p_12), evecs1, evecs2, evecs_trans1,
-                      evecs_trans2, jnp.sqrt(jnp.float32(weight)), iterations=iterations,
-                      chunk1=default_chunk(evecs1.shape[0]),
-                      chunk2=default_chunk(evecs2.shape[0]))
+    root_w = jnp.sqrt(jnp.float32(weight))
+    p2p_21, p2p_12 = np.asarray(p2p_21), np.asarray(p2p_12)
+    if samples is None:
+        return _bijective_rounds(from_p2p(on_device(p2p_21), evecs1, evecs_trans2),
+                                 from_p2p(on_device(p2p_12), evecs2, evecs_trans1), evecs1,
+                                 evecs2, evecs_trans1, evecs_trans2, root_w, iterations)
+    idx1, idx2, mass1, mass2 = (np.asarray(a) for a in samples)
+    e1, e2 = np.asarray(evecs1), np.asarray(evecs2)
+    st1, st2 = (e1[idx1] * mass1[:, None]).T, (e2[idx2] * mass2[:, None]).T
+    # the given maps read at the samples (landing on any vertex), then rounds between them
+    q21, q12 = _bijective_rounds(on_device(st2 @ e1[p2p_21[idx2]]),
+                                 on_device(st1 @ e2[p2p_12[idx1]]), on_device(e1[idx1]),
+                                 on_device(e2[idx2]), on_device(st1), on_device(st2), root_w,
+                                 iterations)
+    q21, q12 = idx1[np.asarray(q21)], idx2[np.asarray(q12)]  # as vertices of each shape
+    return _bijective_rounds(on_device(st2 @ e1[q21]), on_device(st1 @ e2[q12]), evecs1,
+                             evecs2, evecs_trans1, evecs_trans2, root_w, 1)

@@ -290,6 +290,23 @@ def test_bijective_steps_make_the_two_maps_agree_and_keep_accuracy(pair):
     assert err(pair, b21) < err(pair, p2p_21)  # 2.42 against 2.57
     with pytest.raises(InputError, match="one size"):
         zoomout.bijective(p2p_21, p2p_12, e1, e2[:, :10], et1, et2, 5)
+    # between samples: with every vertex a sample (its own mass) it is one more step over
+    # every vertex (the same maps measured); with 600 of ~1500 a round trip as short and a
+    # map as good, within 15% (measured 0.0060 against 0.0058, 2.48 against 2.42)
+    from fmapjax.pipeline import bijective_samples, zoomout_samples
+
+    every = (np.arange(len(e1)), np.arange(len(e2)), pair["sp1"].mass, pair["sp2"].mass)
+    s21, s12 = zoomout.bijective(p2p_21, p2p_12, e1, e2, et1, et2, 4, samples=every)
+    assert (np.asarray(s21) == np.asarray(b21)).mean() > 0.99
+    assert (np.asarray(s12) == np.asarray(b12)).mean() > 0.99
+    samples = bijective_samples(zoomout_samples(pair["m1"], pair["m2"], 600),
+                                zoomout_samples(pair["m2"], pair["m1"], 600))
+    assert [len(a) for a in samples] == [600] * 4
+    s21, s12 = zoomout.bijective(p2p_21, p2p_12, e1, e2, et1, et2, 5, samples=samples)
+    assert s21.shape == p2p_21.shape and s12.shape == p2p_12.shape
+    assert round_trip(s21, s12) < 1.15 * round_trip(b21, b12) + 0.01, (
+        round_trip(s21, s12), round_trip(b21, b12))
+    assert err(pair, s21) < 1.15 * err(pair, b21), (err(pair, s21), err(pair, b21))
 
 
 def test_bucketed_maps_equal_the_unpadded_ones_and_share_one_program(rng, tmp_path):

@@ -75,3 +75,34 @@ def test_orthogonality_is_zero_for_the_true_map_and_grows_when_a_map_piles_up_ar
     scores = {n: quality.Score(1.0, 0.1, quality.fmap_orthogonality(p, e1.evecs, e2.evecs_trans))
               for n, p in (("piled", piled), ("true", gt))}
     assert quality.choose(scores, by="orthogonality") == "true"
+
+
+def test_rigid_residual_is_zero_for_a_rigid_motion_in_any_frame_and_grows_with_a_wrong_map(
+        limb_pair):
+    # A limb turned and moved, matched to itself by the identity: rigid, residual 0 either
+    # way. Its true map to the bent limb (another triangulation) bends it: more. The same
+    # vertices sent to a scrambled set of images: far more.
+    s1, s2, gt = limb_pair
+    m1, m2 = M.normalise(s1.mesh), M.normalise(s2.mesh)
+    R = M.rotation_matrix("y", 70.0) @ M.rotation_matrix("x", 20.0)
+    moved = M.Mesh(vertices=m1.vertices @ R.T + [3.0, -1.0, 2.0], faces=m1.faces, name="moved")
+    same = np.arange(m1.n_vertices)
+    assert quality.rigid_residual(same, m1, moved) < 1e-6
+    assert quality.rigid_residual(same, moved, m1) < 1e-6
+    bent = quality.rigid_residual(gt, m1, m2)
+    scrambled = quality.rigid_residual(np.random.default_rng(0).permutation(gt), m1, m2)
+    assert 1e-3 < bent and scrambled > 3 * bent, (bent, scrambled)  # measured 0.069, 0.385
+
+
+def test_dominance_keeps_the_first_candidate_unless_another_is_better_on_both():
+    S = quality.Score
+    first_better_rigid = {"learned": S(0.9, orthogonality=0.05, rigidity=0.15),
+                          "axiomatic": S(0.9, orthogonality=0.02, rigidity=0.20)}
+    assert quality.choose(first_better_rigid, by="dominance") == "learned"
+    assert quality.choose(first_better_rigid, by="orthogonality") == "axiomatic"
+    both = {"learned": S(0.9, orthogonality=0.05, rigidity=0.15),
+            "axiomatic": S(0.9, orthogonality=0.02, rigidity=0.14)}
+    assert quality.choose(both, by="dominance") == "axiomatic"
+    flipped_first = {"learned": S(0.1, orthogonality=0.01, rigidity=0.10),
+                     "axiomatic": S(0.9, orthogonality=0.30, rigidity=0.30)}
+    assert quality.choose(flipped_first, by="dominance") == "axiomatic"
