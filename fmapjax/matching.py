@@ -145,6 +145,11 @@ class _Learned:
     fitted: np.ndarray
     refined: np.ndarray | None
 
+    @property
+    def best(self) -> np.ndarray:
+        """The final learned map p2p_21 (n2,): ZoomOut's where it ran."""
+        return self.fitted if self.refined is None else self.refined
+
 
 def _with_tgt_frame(model: Model, tgt: Mesh, learned: _Learned, a_tgt: Alignment, feats1,
                     zoomout: bool, cache_dir) -> _Learned:
@@ -164,8 +169,7 @@ def _half_turn_check(model: Model, tgt: Mesh, learned: _Learned, feats1, zoomout
     turned = Alignment(HALF_TURN @ a.rotation, a.confidence, a.method + "+half-turn")
     s1 = learned.s1
     other = _with_tgt_frame(model, tgt, learned, turned, feats1, zoomout, cache_dir)
-    kept_map = learned.fitted if learned.refined is None else learned.refined
-    half_map = other.fitted if other.refined is None else other.refined
+    kept_map, half_map = learned.best, other.best
     kept = quality.score(kept_map, s1.mesh, learned.s2.mesh)
     half = quality.score(half_map, s1.mesh, other.s2.mesh)
     line = (f"  TGT frame confidence {a.confidence:.2f}: half turned about up, the learned map "
@@ -344,7 +348,7 @@ def match(src, tgt, method: str = "auto", model=None, align_inputs: bool = True,
         shown_src, shown_tgt = learned.s1.mesh, learned.s2.mesh
         if method == "auto":
             t1 = time.perf_counter()
-            candidates = {"learned": fitted if refined is None else refined,
+            candidates = {"learned": learned.best,
                           "axiomatic": axiomatic.best}
             scores = {n: _candidate_score(p2p, learned) for n, p2p in candidates.items()}
             method = quality.choose(scores, by=CHOOSE_BY)
