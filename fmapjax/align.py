@@ -341,7 +341,7 @@ def downhill(value, n: int) -> dict[int, float]:
 def agreement_rotation(mesh: Mesh, alignment: Alignment,
                        references: list[tuple[str, Mesh, Alignment]], model: Model,
                        span: float = 90.0, step: float = 30.0, ratio: float = 1.25,
-                       zoomout_k: int = 60, cache_dir=None,
+                       margin: float = 0.03, zoomout_k: int = 60, cache_dir=None,
                        intrinsic: list[np.ndarray] | None = None) -> tuple[Alignment, np.ndarray]:
     """Check `alignment` (from `learned_consensus_rotation`, say) against the intrinsic maps,
     and turn it about up where they refute it.
@@ -352,8 +352,9 @@ def agreement_rotation(mesh: Mesh, alignment: Alignment,
     references (`map_disagreement` on the unit-area reference, averaged over the
     references). The yaws go downhill from the alignment: 0 and ±`step`, then on along the
     lower side while each new yaw is the lowest yet, at most ±`span`° (`downhill`). The
-    alignment is kept unless its disagreement exceeds `ratio` × the lowest found; then the
-    yaw of the lowest wins.
+    alignment is kept unless its disagreement exceeds `ratio` × the lowest found and, for a
+    turn of more than one step, the lowest by `margin` too (in units of √area of the
+    reference); then the yaw of the lowest wins (`refuting_yaw`).
 
     Why: the features are extrinsic, so in a wrong frame a learned map can be right on part
     of the body and turned on the rest. On SCAPE_a's twisted `mesh059`, in the frame of its
@@ -361,7 +362,14 @@ def agreement_rotation(mesh: Mesh, alignment: Alignment,
     lower half, 4.7 on the upper), and neither the energy nor the descriptor residual sees
     it (docs/RESULTS.md). The axiomatic map does not depend on the frame. Inside the right
     basin the disagreement is flat over 30–60°, so it judges the basin, not the yaw: hence
-    the veto, not an argmin. The window excludes the half turn, where the learned map is
+    the veto, not an argmin. The margin: one step stays within that basin, but a turn
+    past it needs a fall larger than the maps' own errors (~0.03 √area), since the
+    axiomatic map the check reads can be as wrong as the learned one. Without it, SCAPE_a
+    `mesh064 → 069` with 30% of TGT's edges flipped fell from 0.062 to 0.038 at +60° and
+    was turned there (learned map 3.4 → 15.1, where the original mesh is not turned); the
+    ten turns of two or three steps measured on 145 pairs through `fmapjax match`'s path
+    fell by 0.032–0.12, each bettering the learned map, and the eight one-step turns,
+    six of them right, by 0.006–0.046 (docs/LAB_NOTES.md). The window excludes the half turn, where the learned map is
     left–right flipped and can agree with an axiomatic map that is flipped too. Downhill,
     not every yaw of the window: on 100 pairs through `fmapjax match`'s path (FAUST_r and
     SCAPE_a, test and training pairs) it made the same decisions as all seven yaws, eight
@@ -394,13 +402,23 @@ def agreement_rotation(mesh: Mesh, alignment: Alignment,
 
     curve = downhill(disagreement, int(span // step))
     table = np.array([[step * j, curve[j]] for j in sorted(curve)])
-    kept = curve[0]
-    best = min(curve, key=curve.get)
-    if kept <= ratio * curve[best]:
+    best = refuting_yaw(curve, ratio, margin)
+    if best == 0:
         return alignment, table
     R = rotation_matrix("y", step * best) @ alignment.rotation
-    return (Alignment(R, float(1.0 - curve[best] / kept),
+    return (Alignment(R, float(1.0 - curve[best] / curve[0]),
                       f"{alignment.method}+agreement:{step * best:+.0f}"), table)
+
+
+def refuting_yaw(curve: dict[int, float], ratio: float = 1.25, margin: float = 0.03) -> int:
+    """The step of the yaw `agreement_rotation` turns to, from its curve {yaw step:
+    disagreement} (0: the alignment): the lowest, where the alignment's disagreement
+    exceeds `ratio` × that one and, for a turn of more than one step, that one by `margin`
+    too; else 0 (kept)."""
+    best = min(curve, key=curve.get)
+    refuted = curve[0] > ratio * curve[best] and (abs(best) <= 1
+                                                  or curve[0] - curve[best] > margin)
+    return best if refuted else 0
 
 
 def confident_partners(alignments: dict[str, Alignment], shape: str, k: int) -> list[str]:

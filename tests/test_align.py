@@ -148,6 +148,22 @@ def test_the_agreement_check_goes_downhill_and_stops_at_the_window(reference):
     assert -3 not in align.downhill(value(two), 3)
 
 
+def test_the_agreement_check_turns_past_one_step_only_on_a_fall_beyond_the_margin():
+    # curves measured through `fmapjax match` (2026-12-25, docs/LAB_NOTES.md), steps of 30°
+    faust_088_095 = {-3: 0.0487, -2: 0.0234, -1: 0.0308, 0: 0.0811, 1: 0.1308}  # right: -60°
+    assert align.refuting_yaw(faust_088_095) == -2
+    # SCAPE_a mesh064 -> mesh069 with 30% of TGT's edges flipped: 1.64x lower at +60°, but
+    # by 0.024 of √area, under the maps' own errors; the turn sent the map 3.4 -> 15.1
+    flipped = {-1: 0.0811, 0: 0.062, 1: 0.0524, 2: 0.0377, 3: 0.1704}
+    assert align.refuting_yaw(flipped) == 0
+    assert align.refuting_yaw(flipped, margin=0.0) == 2  # the ratio alone turned it
+    # one step stays in the basin of a right frame and needs the ratio only: FAUST_r
+    # tr_reg_064 -> tr_reg_068 fell by 0.018 at +30° (learned map 2.18 -> 1.52)
+    assert align.refuting_yaw({-1: 0.1353, 0: 0.0371, 1: 0.0193, 2: 0.0207}) == 1
+    # and the ratio still rules: a fall by more than the margin but under 1.25x is kept
+    assert align.refuting_yaw({-1: 0.5, 0: 0.55, 1: 0.6, 2: 0.52}) == 0
+
+
 def test_the_rigid_fit_does_not_follow_the_triangulation(reference):
     # One bent limb triangulated twice: near-uniformly, and 8x denser on its +x side (as an
     # anisotropic remeshing). With the true map to the straight reference, the robust fit

@@ -234,20 +234,20 @@ def test_a_remeshed_copy_maps_onto_its_original(data_root, shared_cache):
 ERROR_ON_A_REMESHED_COPY = 2.0
 
 
-def _match_faust_pair(data_root, cache, make_copy=lambda tgt, rng: tgt, names=("tr_reg_087",
-                                                                            "tr_reg_095")):
-    """`fmapjax.match` of FAUST_r names[0] (SRC) and `make_copy(names[1], rng)` (TGT, its
-    rows kept): (the result, its log lines, p2p_21 -> mean geodesic error)."""
+def _match_pair(data_root, cache, make_copy=lambda tgt, rng: tgt,
+                names=("tr_reg_087", "tr_reg_095"), dataset="FAUST_r"):
+    """`fmapjax.match` of `dataset`'s names[0] (SRC) and `make_copy(names[1], rng)` (TGT,
+    its rows kept): (the result, its log lines, p2p_21 -> mean geodesic error)."""
     from fmapjax import evaluate, geodesics, mesh as M
     from fmapjax.data import datasets
 
-    src = datasets.load_shape("FAUST_r", names[0], data_root)
-    tgt = datasets.load_shape("FAUST_r", names[1], data_root)
+    src = datasets.load_shape(dataset, names[0], data_root)
+    tgt = datasets.load_shape(dataset, names[1], data_root)
     lines = []
     result = fmapjax.match(src, make_copy(tgt, np.random.default_rng(0)), cache_dir=cache,
                            log=lines.append)
-    vts1 = datasets.load_vts("FAUST_r", names[0], src.n_vertices, data_root, src.kept)
-    vts2 = datasets.load_vts("FAUST_r", names[1], tgt.n_vertices, data_root, tgt.kept)
+    vts1 = datasets.load_vts(dataset, names[0], src.n_vertices, data_root, src.kept)
+    vts2 = datasets.load_vts(dataset, names[1], tgt.n_vertices, data_root, tgt.kept)
     dist = geodesics.source_rows(M.normalise(src), vts1)
     return result, lines, lambda p2p: evaluate.geodesic_errors(p2p, vts1, vts2, dist, 1.0).mean()
 
@@ -260,7 +260,7 @@ def test_the_half_turn_check_is_refereed_by_the_axiomatic_map(data_root, shared_
     # (which keeps orientation here), it lies 0.268 off, the right one 0.085 (2026-12-17).
     from fmapjax import remesh
 
-    result, lines, error = _match_faust_pair(
+    result, lines, error = _match_pair(
         data_root, shared_cache, lambda tgt, rng: remesh.jitter(tgt, 0.1, rng))
     check = [line for line in lines if "half turned about up" in line]
     assert len(check) == 1 and check[0].endswith("-> kept"), lines
@@ -273,7 +273,7 @@ def test_the_default_keeps_the_learned_map_unless_the_axiomatic_is_also_more_rig
     # wrong parts (36.8) while moving little area, so it is nearer orthogonal than the
     # learned map (0.063 against 0.117; orthogonality alone kept it); it is less rigid
     # (0.210 against 0.167), so the default keeps the learned map, 8.66 (2026-12-24).
-    result, _, error = _match_faust_pair(data_root, shared_cache,
+    result, _, error = _match_pair(data_root, shared_cache,
                                          names=("tr_reg_088", "tr_reg_094"))
     learned, axiomatic = result.scores["learned"], result.scores["axiomatic"]
     assert axiomatic.orthogonality < learned.orthogonality
@@ -291,10 +291,26 @@ def test_the_agreement_check_runs_after_the_half_turn_check(data_root, shared_ca
     # and the check keeps it (2026-12-18).
     from fmapjax import remesh
 
-    result, lines, error = _match_faust_pair(
+    result, lines, error = _match_pair(
         data_root, shared_cache, lambda tgt, rng: remesh.flip_edges(tgt, 0.3, rng))
     assert any("half turned about up" in line and line.endswith("-> turned") for line in lines)
     assert error(result.p2p_21) < 10.0, result.method  # 4.88 measured; the old order 26.95
+
+
+def test_the_agreement_check_does_not_turn_on_a_fall_within_the_maps_errors(
+        data_root, shared_cache):
+    # SCAPE_a mesh064 -> mesh069 with 30% of TGT's edges flipped (the remeshing benchmark's
+    # copy): the check's disagreement falls from 0.062 to 0.038 at +60°, 1.64x but by less
+    # than its margin; turned there, the learned map scored 15.10 and the default kept the
+    # axiomatic 12.60. Kept, the learned map scores 3.34, as on the original mesh (3.41)
+    # (2026-12-25).
+    from fmapjax import remesh
+
+    result, lines, error = _match_pair(
+        data_root, shared_cache, lambda tgt, rng: remesh.flip_edges(tgt, 0.3, rng),
+        names=("mesh064", "mesh069"), dataset="SCAPE_a")
+    assert "agreement" not in result.alignment_tgt.method, lines
+    assert error(result.p2p_21) < 6.0, result.method
 
 
 def test_src_goes_into_the_frame_of_the_models_frame_reference(tiny_model):
