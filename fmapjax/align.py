@@ -49,6 +49,9 @@ SAMPLES = 1000
 # Their ZoomOuts' step, whatever the final refinement's (`eval.zoomout_step`): the chain was
 # measured with it, and a search runs ZoomOut many times.
 SEARCH_ZOOMOUT_STEP = 5
+# The agreement check turns a frame where its disagreement is over this many times the
+# lowest found, and, past one step, over it by this margin (√area): `refuting_yaw`.
+AGREEMENT_RATIO, AGREEMENT_MARGIN = 1.25, 0.03
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -340,8 +343,9 @@ def downhill(value, n: int) -> dict[int, float]:
 
 def agreement_rotation(mesh: Mesh, alignment: Alignment,
                        references: list[tuple[str, Mesh, Alignment]], model: Model,
-                       span: float = 90.0, step: float = 30.0, ratio: float = 1.25,
-                       margin: float = 0.03, zoomout_k: int = 60, cache_dir=None,
+                       span: float = 90.0, step: float = 30.0,
+                       ratio: float = AGREEMENT_RATIO, margin: float = AGREEMENT_MARGIN,
+                       zoomout_k: int = 60, cache_dir=None,
                        intrinsic: list[np.ndarray] | None = None) -> tuple[Alignment, np.ndarray]:
     """Check `alignment` (from `learned_consensus_rotation`, say) against the intrinsic maps,
     and turn it about up where they refute it.
@@ -369,8 +373,9 @@ def agreement_rotation(mesh: Mesh, alignment: Alignment,
     was turned there (learned map 3.4 → 15.1, where the original mesh is not turned); the
     ten turns of two or three steps measured on 145 pairs through `fmapjax match`'s path
     fell by 0.032–0.12, each bettering the learned map, and the eight one-step turns,
-    six of them right, by 0.006–0.046 (docs/LAB_NOTES.md). The window excludes the half turn, where the learned map is
-    left–right flipped and can agree with an axiomatic map that is flipped too. Downhill,
+    six of them right, by 0.006–0.046 (docs/LAB_NOTES.md). The window excludes the half
+    turn, where the learned map is left–right flipped and can agree with an axiomatic map
+    that is flipped too. Downhill,
     not every yaw of the window: on 100 pairs through `fmapjax match`'s path (FAUST_r and
     SCAPE_a, test and training pairs) it made the same decisions as all seven yaws, eight
     of them turns, with 48% of their feature passes (docs/RESULTS.md).
@@ -410,7 +415,8 @@ def agreement_rotation(mesh: Mesh, alignment: Alignment,
                       f"{alignment.method}+agreement:{step * best:+.0f}"), table)
 
 
-def refuting_yaw(curve: dict[int, float], ratio: float = 1.25, margin: float = 0.03) -> int:
+def refuting_yaw(curve: dict[int, float], ratio: float = AGREEMENT_RATIO,
+                 margin: float = AGREEMENT_MARGIN) -> int:
     """The step of the yaw `agreement_rotation` turns to, from its curve {yaw step:
     disagreement} (0: the alignment): the lowest, where the alignment's disagreement
     exceeds `ratio` × that one and, for a turn of more than one step, that one by `margin`

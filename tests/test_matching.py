@@ -273,8 +273,7 @@ def test_the_default_keeps_the_learned_map_unless_the_axiomatic_is_also_more_rig
     # wrong parts (36.8) while moving little area, so it is nearer orthogonal than the
     # learned map (0.063 against 0.117; orthogonality alone kept it); it is less rigid
     # (0.210 against 0.167), so the default keeps the learned map, 8.66 (2026-12-24).
-    result, _, error = _match_pair(data_root, shared_cache,
-                                         names=("tr_reg_088", "tr_reg_094"))
+    result, _, error = _match_pair(data_root, shared_cache, names=("tr_reg_088", "tr_reg_094"))
     learned, axiomatic = result.scores["learned"], result.scores["axiomatic"]
     assert axiomatic.orthogonality < learned.orthogonality
     assert learned.rigidity < axiomatic.rigidity
