@@ -220,7 +220,8 @@ def learned_rotation(mesh: Mesh, alignment: Alignment, reference: Mesh,
     map the shape to the aligned reference with the learned pipeline (sampled features on
     the shape as currently turned, the model's fmap solve, ZoomOut to `zoomout_k` between
     the two shapes' `SAMPLES` spread vertices), fit a rotation by Kabsch on the matched
-    samples, each weighted by the vertices it stands for, and repeat `iterations` times.
+    samples, each weighted by its area times the reference's vertex density at its match,
+    and repeat `iterations` times.
 
     Why: the axiomatic map behind `reference_rotation` is good on the torso but not on the
     limbs, so it is fitted on the best-matched half and is biased on twisted poses (FAUST_r's
@@ -235,6 +236,7 @@ def learned_rotation(mesh: Mesh, alignment: Alignment, reference: Mesh,
     A_ref = model.projection(ref)
     start = model.prepare("shape", mesh, alignment, cache_dir, zoomout_k)  # decomposed once
     ref_at, at = on_samples(ref), on_samples(start)
+    density = ref_at.counts / ref_at.areas  # the reference's vertices per unit area
 
     def project(a: Alignment):
         shape = turned(start, a.rotation @ alignment.rotation.T)
@@ -249,11 +251,15 @@ def learned_rotation(mesh: Mesh, alignment: Alignment, reference: Mesh,
             shape, A = project(a)
             p2p = match_projections(A_ref, ref_at.spectrum, A, at.spectrum, options,
                                     zoomout_k, SEARCH_ZOOMOUT_STEP)[2]
-            # Every vertex counts alike, as in the fits the models learned their frames
-            # from: weighted by area, FAUST_r's twisted pose 8 lands 12° from that frame
-            # and the learned maps of FAUST_r's own meshes get worse (docs/LAB_NOTES.md).
+            # Each sample weighs its area times the reference's vertex density at its
+            # match: as many vertices as it stands for where the two are triangulated
+            # alike (the fits the models learned their frames from; weighted by area
+            # alone, FAUST_r's twisted pose 8 lands 12° from that frame), and blind to
+            # how the shape is triangulated (by its own vertex counts, SCAPE_a mesh069
+            # and its 16x-denser-on-one-side copy were framed 39° apart)
+            # (docs/LAB_NOTES.md).
             R = kabsch(shape.mesh.vertices[at.idx], ref.mesh.vertices[ref_at.idx[p2p]],
-                       at.counts)
+                       at.areas * density[p2p])
             a = Alignment(R @ a.rotation, a.confidence, a.method)
         return a, energy_at(a)
 

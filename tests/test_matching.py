@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import fmapjax
-from fmapjax import align, cli, config as C, frames, matching, mesh as M, model as Mdl
+from fmapjax import align, cli, config as C, frames, matching, mesh as M, model as Mdl, quality
 from fmapjax.data import synthetic
 from fmapjax.errors import InputError
 from fmapjax.mesh import read_mesh, write_mesh
@@ -236,18 +236,22 @@ ERROR_ON_A_REMESHED_COPY = 2.0
 
 def _match_pair(data_root, cache, make_copy=lambda tgt, rng: tgt,
                 names=("tr_reg_087", "tr_reg_095"), dataset="FAUST_r"):
-    """`fmapjax.match` of `dataset`'s names[0] (SRC) and `make_copy(names[1], rng)` (TGT,
-    its rows kept): (the result, its log lines, p2p_21 -> mean geodesic error)."""
-    from fmapjax import evaluate, geodesics, mesh as M
+    """`fmapjax.match` of `dataset`'s names[0] (SRC) and `make_copy(names[1], rng)` (TGT):
+    (the result, its log lines, p2p_21 -> mean geodesic error). The ground truth is read in
+    the copy's rows where it keeps TGT's, else at its vertex nearest each point (as
+    benchmarks/remeshing.py reads it)."""
+    from fmapjax import evaluate, geodesics, mesh as M, remesh
     from fmapjax.data import datasets
 
     src = datasets.load_shape(dataset, names[0], data_root)
     tgt = datasets.load_shape(dataset, names[1], data_root)
+    copy = make_copy(tgt, np.random.default_rng(0))
     lines = []
-    result = fmapjax.match(src, make_copy(tgt, np.random.default_rng(0)), cache_dir=cache,
-                           log=lines.append)
+    result = fmapjax.match(src, copy, cache_dir=cache, log=lines.append)
     vts1 = datasets.load_vts(dataset, names[0], src.n_vertices, data_root, src.kept)
     vts2 = datasets.load_vts(dataset, names[1], tgt.n_vertices, data_root, tgt.kept)
+    if copy.n_vertices != tgt.n_vertices:
+        vts2 = remesh.nearest_vertices(tgt.vertices[vts2], copy.vertices)
     dist = geodesics.source_rows(M.normalise(src), vts1)
     return result, lines, lambda p2p: evaluate.geodesic_errors(p2p, vts1, vts2, dist, 1.0).mean()
 
@@ -265,6 +269,38 @@ def test_the_half_turn_check_is_refereed_by_the_axiomatic_map(data_root, shared_
     check = [line for line in lines if "half turned about up" in line]
     assert len(check) == 1 and check[0].endswith("-> kept"), lines
     assert error(result.candidates["learned"]) < 12.0  # 8.3 measured; the half-turned map scores > 50
+
+
+def test_the_half_turn_check_reads_the_axiomatic_map_only_where_it_clearly_sides_with_one():
+    # (kept, half-turned, their disagreements with the axiomatic map), measured on
+    # low-confidence frames (2026-12-25; docs/LAB_NOTES.md)
+    S = quality.Score
+    # FAUST_r tr_reg_087 -> 095 jittered (the test above): both scores favour the wrong,
+    # half-turned map; the axiomatic map lies 3.2x nearer the right one
+    assert not matching.half_turn_wins(S(0.84, 0.114), S(0.94, 0.094), (0.085, 0.268))
+    # SCAPE_a mesh062 -> 064's anisotropic copy: a wrong axiomatic map (error 39) lies 2.6x
+    # nearer the wrong map; the right, half-turned one keeps 0.33 more orientation
+    assert matching.half_turn_wins(S(0.651, 0.089), S(0.976, 0.103), (0.088, 0.232))
+    # FAUST_r tr_reg_087 -> 093's anisotropic copy: no clear side (1.3x), the half-turned
+    # map (the right one) better on both scores
+    assert matching.half_turn_wins(S(0.831, 0.094), S(0.929, 0.090), (0.144, 0.186))
+    # FAUST_r tr_reg_087 -> 095's 2k copy: no side; a small orientation gain (0.03) for
+    # more distortion is no reason to turn
+    assert not matching.half_turn_wins(S(0.866, 0.082), S(0.896, 0.088), (0.185, 0.184))
+    assert not matching.half_turn_wins(S(0.866, 0.082), S(0.896, 0.088))
+
+
+def test_a_coarse_copy_is_not_half_turned_by_a_wrong_axiomatic_map(data_root, shared_cache):
+    # FAUST_r tr_reg_087 -> tr_reg_095 with TGT remeshed to ~2000 vertices (the remeshing
+    # benchmark's copy): the frame's confidence is low (0.12) and the axiomatic map wrong
+    # (30.8) and as far from both learned maps (0.184 against 0.185); refereed by it
+    # alone, the check half-turned the map (53.2). Kept, it scores 5.4 (2026-12-25).
+    from fmapjax import remesh
+
+    result, lines, error = _match_pair(
+        data_root, shared_cache, lambda tgt, rng: remesh.isotropic(remesh.manifold(tgt), 2000))
+    assert "half-turn" not in result.alignment_tgt.method, lines
+    assert error(result.p2p_21) < 10.0, result.method
 
 
 def test_the_default_keeps_the_learned_map_unless_the_axiomatic_is_also_more_rigid(
