@@ -39,13 +39,15 @@ HALF_TURN_CHECK_BELOW = 0.15
 # nearer one of the two learned maps (`align.map_disagreement` this many times smaller),
 # the nearer one is kept. Else the half-turned map is taken where it keeps more orientation
 # (`quality.score`) by at least HALF_TURN_GAIN_PER_RISE times its relative rise in geodesic
-# distortion, if any. Measured on 96 low-confidence frames (20 FAUST_r and 12 SCAPE_a test
-# pairs, each with remeshed copies; docs/LAB_NOTES.md): the axiomatic referee alone (the
-# rule until 2026-12-25) chose wrong on 13, its wrong maps (errors 24–42) lying up to 2.6x
-# nearer the wrong learned map; orientation alone on 6 (FAUST_r tr_reg_087 → 095 gains
-# 0.03–0.08 half-turned, for 6–44% more distortion); both scores together on 4 (SCAPE_a
-# mesh062 → 064's anisotropic copy, right half-turned, keeps 0.33 more orientation for 16%
-# more distortion); this rule on none.
+# distortion, if any. Set on 95 low-confidence frames (23 FAUST_r and 12 SCAPE_a test
+# pairs and their remeshed copies, framed with and without the refit's area weights;
+# docs/LAB_NOTES.md): the axiomatic referee alone (the rule until 2026-12-25) chose wrong
+# on 13, its wrong maps (errors 24–42) lying up to 2.6x nearer the wrong learned map;
+# orientation alone on 6 (FAUST_r tr_reg_087 → 095 gains 0.03–0.08 half-turned, for 6–44%
+# more distortion); both scores together on 4 (SCAPE_a mesh062 → 064's anisotropic copy,
+# right half-turned, keeps 0.33 more orientation for 16% more distortion); this rule on
+# none. On 37 frames held out, 2 (the old rule 7), and through the command on 100 FAUST_r
+# matches, none.
 HALF_TURN_REFEREE_RATIO = 3.0
 HALF_TURN_GAIN_PER_RISE = 0.75
 # The default keeps its learned map unless the axiomatic map is both more orthogonal
