@@ -46,8 +46,10 @@ HALF_TURN_CHECK_BELOW = 0.15
 # orientation alone on 6 (FAUST_r tr_reg_087 → 095 gains 0.03–0.08 half-turned, for 6–44%
 # more distortion); both scores together on 4 (SCAPE_a mesh062 → 064's anisotropic copy,
 # right half-turned, keeps 0.33 more orientation for 16% more distortion); this rule on
-# none. On 37 frames held out, 2 (the old rule 7), and through the command on 100 FAUST_r
-# matches, none.
+# none. On all 204 frames recorded, held-out ones and those met through the command
+# included, it chose wrong on 6 (the old rule on 31, orientation alone on 10), among them
+# FAUST_r 087 → 095's 8k copy, whose right map loses on both scores and the axiomatic map
+# sides with it by 1.6x only: no rule on these readings gets every frame.
 HALF_TURN_REFEREE_RATIO = 3.0
 HALF_TURN_GAIN_PER_RISE = 0.75
 # The default keeps its learned map unless the axiomatic map is both more orthogonal
