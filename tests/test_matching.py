@@ -273,7 +273,7 @@ def test_the_half_turn_check_is_refereed_by_the_axiomatic_map(data_root, shared_
 
 def test_the_half_turn_check_reads_the_axiomatic_map_only_where_it_clearly_sides_with_one():
     # (kept, half-turned, their disagreements with the axiomatic map), measured on
-    # low-confidence frames (2026-12-25; docs/LAB_NOTES.md)
+    # low-confidence frames (the first on 2026-12-17, the others 2026-12-25; docs/LAB_NOTES.md)
     S = quality.Score
     # FAUST_r tr_reg_087 -> 095 jittered (the test above): both scores favour the wrong,
     # half-turned map; the axiomatic map lies 3.2x nearer the right one
