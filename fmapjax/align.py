@@ -118,6 +118,17 @@ def toe_offset(x: np.ndarray, w: np.ndarray, up: np.ndarray, forward: np.ndarray
                  - (w[ankle] * f[ankle]).sum() / w[ankle].sum())
 
 
+def toes_ahead(mesh: Mesh) -> float:
+    """`toe_offset` of `mesh` as it stands (up +y, facing +z), as a share of its height:
+    > 0 when its feet point forward. FAUST_r's 100 shapes in their alignment file's frames
+    give 0.014–0.09; SCAPE_a's 20 test shapes −0.05–0.12 (4 below 0: poses with a foot
+    lifted or the knees bent; 2026-12-25)."""
+    w = vertex_weights(mesh)
+    x = mesh.vertices - (w[:, None] * mesh.vertices).sum(0)
+    up = np.array([0.0, 1, 0])
+    return toe_offset(x, w, up, np.array([0.0, 0, 1])) / max(float(np.ptp(x @ up)), 1e-12)
+
+
 def geometric_rotation(mesh: Mesh) -> Alignment:
     """Absolute orientation from shape statistics alone (see the module docstring).
 
@@ -204,8 +215,7 @@ def reference_rotation(mesh: Mesh, reference: Mesh, reference_alignment: Alignme
         # feet alone are no judge: on 55 FAUST_r and SCAPE_a test pairs they turned 12 right
         # fits around and 1 wrong one, while no map there reversed orientation
         # (docs/LAB_NOTES.md, "The toe flip").
-        x = (mesh.vertices - (w[:, None] * mesh.vertices).sum(0)) @ R.T
-        if toe_offset(x, w, np.array([0.0, 1, 0]), np.array([0.0, 0, 1])) < 0 \
+        if toes_ahead(mesh.replace(vertices=mesh.vertices @ R.T)) < 0 \
                 and orientation_share(p2p, ref, mesh) < 0.5:
             R = HALF_TURN @ R
             method += "+toe-flip"

@@ -50,8 +50,18 @@ HALF_TURN_CHECK_BELOW = 0.15
 # included, it chose wrong on 6 (the old rule on 31, orientation alone on 10), among them
 # FAUST_r 087 → 095's 8k copy, whose right map loses on both scores and the axiomatic map
 # sides with it by 1.6x only: no rule on these readings gets every frame.
+# For humans the feet then have a say (`align.toes_ahead` of TGT as framed, a share of its
+# height): at HALF_TURN_TOES or more the frame is kept (the turn would point them
+# backwards), at −HALF_TURN_TOES or less the half-turned map is taken where it keeps more
+# orientation at all. On 72 low-confidence frames re-recorded with the feet (22 FAUST_r,
+# 50 SCAPE_a; docs/LAB_NOTES.md) the feet pointed the right way on all 22 FAUST_r frames
+# (0.020–0.051 kept, −0.045 and −0.047 turned), and they mend 087 → 095's 8k copy
+# (+0.039) and SCAPE_a mesh065 → 071 (−0.057); they break mesh062 → 064's anisotropic
+# copy (+0.087 as wrongly framed: mesh064 stands with its toes behind its ankles, −0.025 in
+# its own frame). Wrong decisions: 3 of 72 against 4.
 HALF_TURN_REFEREE_RATIO = 3.0
 HALF_TURN_GAIN_PER_RISE = 0.75
+HALF_TURN_TOES = 0.02
 # The default keeps its learned map unless the axiomatic map is both more orthogonal
 # (`quality.fmap_orthogonality`) and more rigid (`quality.rigid_residual`), among the maps
 # that keep orientation ('dominance'). Orthogonality alone (the rule until 2026-12-24)
@@ -174,14 +184,18 @@ def _with_tgt_frame(model: Model, tgt: Mesh, learned: _Learned, a_tgt: Alignment
 
 
 def half_turn_wins(kept: quality.Score, half: quality.Score,
-                   gaps: tuple[float, float] | None = None) -> bool:
+                   gaps: tuple[float, float] | None = None, toes: float | None = None) -> bool:
     """Whether the learned map with TGT half-turned about up (scored `half`) is the right
     one rather than the map as framed (`kept`); gaps: (kept's, half's)
-    `align.map_disagreement` with an axiomatic map that keeps orientation, or None. See
-    HALF_TURN_REFEREE_RATIO."""
+    `align.map_disagreement` with an axiomatic map that keeps orientation, or None; toes:
+    `align.toes_ahead` of TGT as framed (humans), or None. See HALF_TURN_REFEREE_RATIO."""
     if gaps is not None and max(gaps) >= HALF_TURN_REFEREE_RATIO * min(gaps):
         return gaps[1] < gaps[0]
     gain = half.orientation - kept.orientation
+    if toes is not None and toes >= HALF_TURN_TOES:
+        return False
+    if toes is not None and toes <= -HALF_TURN_TOES:
+        return gain > 0
     rise = half.distortion / max(kept.distortion, 1e-12) - 1.0
     return gain > 0 and gain >= HALF_TURN_GAIN_PER_RISE * rise
 
@@ -189,7 +203,8 @@ def half_turn_wins(kept: quality.Score, half: quality.Score,
 def _half_turn_check(model: Model, tgt: Mesh, learned: _Learned, feats1, zoomout: bool,
                      cache_dir, say, intrinsic: np.ndarray | None = None) -> _Learned:
     """`learned`, or the learned map with TGT half-turned about up where that one is the
-    right one (`half_turn_wins`, read against the axiomatic map `intrinsic`)."""
+    right one (`half_turn_wins`, read against the axiomatic map `intrinsic` and, for a
+    human model, TGT's feet)."""
     a = learned.a_tgt
     turned = Alignment(HALF_TURN @ a.rotation, a.confidence, a.method + "+half-turn")
     s1 = learned.s1
@@ -207,7 +222,10 @@ def _half_turn_check(model: Model, tgt: Mesh, learned: _Learned, feats1, zoomout
         gaps = tuple(align.map_disagreement(p2p, intrinsic, s1.mesh.vertices, w)
                      for p2p in (kept_map, half_map))
         line += f"; off the axiomatic map {gaps[1]:.3f} against {gaps[0]:.3f}"
-    better = half_turn_wins(kept, half, gaps)
+    toes = align.toes_ahead(learned.s2.mesh) if model.human_rules else None
+    if toes is not None:
+        line += f"; feet ahead by {toes:+.3f} of the height"
+    better = half_turn_wins(kept, half, gaps, toes)
     say(line + (" -> turned" if better else " -> kept"))
     return other if better else learned
 

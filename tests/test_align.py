@@ -231,6 +231,16 @@ def _with_feet(push: float):
     return shape, toe
 
 
+def test_toes_ahead_reads_the_feet_in_the_frame_and_turns_sign_with_a_half_turn():
+    for push in (0.05, -0.05):
+        shape, toe = _with_feet(push)
+        ahead = align.toes_ahead(shape)
+        assert np.sign(ahead) == np.sign(toe) == np.sign(push)
+        assert ahead == pytest.approx(toe / np.ptp(shape.vertices[:, 1]))
+        turned = shape.replace(vertices=shape.vertices @ frames.HALF_TURN.T)
+        assert align.toes_ahead(turned) == pytest.approx(-ahead, abs=1e-9)
+
+
 def test_the_toe_flip_needs_a_map_that_reverses_orientation():
     # feet that vote "facing backwards", matched to themselves by the identity map: the fit
     # is the identity and the feet must not turn it (on FAUST_r / SCAPE_a test pairs they

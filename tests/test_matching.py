@@ -290,6 +290,30 @@ def test_the_half_turn_check_reads_the_axiomatic_map_only_where_it_clearly_sides
     assert not matching.half_turn_wins(S(0.866, 0.082), S(0.896, 0.088))
 
 
+def test_a_human_s_feet_settle_the_half_turn_where_the_axiomatic_map_does_not():
+    # (kept, half-turned, gaps, feet ahead in the kept frame), measured 2026-12-25
+    # (docs/LAB_NOTES.md, "The feet in the half-turn check")
+    S = quality.Score
+    # FAUST_r tr_reg_087 -> 095's 8k copy: the right map (9.2) loses on both scores to the
+    # half-turned one (52.4) and the axiomatic map sides with it by 1.6x only; the feet
+    # point forward as framed, so it is kept
+    kept, half, gaps = S(0.81, 0.112), S(0.888, 0.090), (0.152, 0.237)
+    assert matching.half_turn_wins(kept, half, gaps)
+    assert not matching.half_turn_wins(kept, half, gaps, toes=0.039)
+    # SCAPE_a mesh065 -> 071: as framed (53.6) the feet point backwards; the half-turned map
+    # (11.2) keeps more orientation for 66% more distortion: turned
+    kept, half, gaps = S(0.64, 0.145), S(0.748, 0.241), (0.184, 0.169)
+    assert not matching.half_turn_wins(kept, half, gaps)
+    assert matching.half_turn_wins(kept, half, gaps, toes=-0.057)
+    # where the axiomatic map clearly sides with one map it decides, whatever the feet say:
+    # SCAPE_a mesh062 -> 064's 2k copy, right as framed (2.7 against 54.2), its toes behind
+    assert not matching.half_turn_wins(S(0.98, 0.096), S(0.82, 0.089), (0.062, 0.250),
+                                       toes=-0.049)
+    # feet too near level to read leave the rule on the two scores
+    assert matching.half_turn_wins(S(0.89, 0.064), S(0.98, 0.069), (0.096, 0.203),
+                                   toes=0.002)
+
+
 def test_a_coarse_copy_is_not_half_turned_by_a_wrong_axiomatic_map(data_root, shared_cache):
     # FAUST_r tr_reg_087 -> tr_reg_095 with TGT remeshed to ~2000 vertices (the remeshing
     # benchmark's copy): the frame's confidence is low (0.12) and the axiomatic map wrong
