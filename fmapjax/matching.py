@@ -52,16 +52,20 @@ HALF_TURN_CHECK_BELOW = 0.15
 # sides with it by 1.6x only: no rule on these readings gets every frame.
 # For humans the feet then have a say (`align.toes_ahead` of TGT as framed, a share of its
 # height): at HALF_TURN_TOES or more the frame is kept (the turn would point them
-# backwards), at −HALF_TURN_TOES or less the half-turned map is taken where it keeps more
-# orientation at all. On 72 low-confidence frames re-recorded with the feet (22 FAUST_r,
-# 50 SCAPE_a; docs/LAB_NOTES.md) the feet pointed the right way on all 22 FAUST_r frames
-# (0.020–0.051 kept, −0.045 and −0.047 turned), and they mend 087 → 095's 8k copy
-# (+0.039) and SCAPE_a mesh065 → 071 (−0.057); they break mesh062 → 064's anisotropic
-# copy (+0.087 as wrongly framed: mesh064 stands with its toes behind its ankles, −0.025 in
-# its own frame). Wrong decisions: 3 of 72 against 4.
+# backwards) unless the half-turned map keeps HALF_TURN_GAIN_OVER_FEET more orientation; at
+# −HALF_TURN_TOES or less the half-turned map is taken where it keeps more orientation at
+# all. On 72 low-confidence frames re-recorded with the feet (22 FAUST_r, 50 SCAPE_a;
+# docs/LAB_NOTES.md) the feet pointed the right way on all 22 FAUST_r frames (0.020–0.051
+# kept, −0.045 and −0.047 turned); they mend 087 → 095's 8k copy (+0.039) and SCAPE_a
+# mesh065 → 071 (−0.057). Alone they broke mesh062 → 064's anisotropic copy (+0.087 as
+# wrongly framed: mesh064 stands with its toes behind its ankles, −0.025 in its own frame),
+# whose half-turned map keeps 0.325 more orientation; of all the frames recorded since
+# 2026-12-24, the two with gains over 0.2 were right half-turned, the next (0.171, both maps
+# wrong) kept. Wrong decisions: 2 of 72 against 4.
 HALF_TURN_REFEREE_RATIO = 3.0
 HALF_TURN_GAIN_PER_RISE = 0.75
 HALF_TURN_TOES = 0.02
+HALF_TURN_GAIN_OVER_FEET = 0.2
 # The default keeps its learned map unless the axiomatic map is both more orthogonal
 # (`quality.fmap_orthogonality`) and more rigid (`quality.rigid_residual`), among the maps
 # that keep orientation ('dominance'). Orthogonality alone (the rule until 2026-12-24)
@@ -193,7 +197,7 @@ def half_turn_wins(kept: quality.Score, half: quality.Score,
         return gaps[1] < gaps[0]
     gain = half.orientation - kept.orientation
     if toes is not None and toes >= HALF_TURN_TOES:
-        return False
+        return gain >= HALF_TURN_GAIN_OVER_FEET
     if toes is not None and toes <= -HALF_TURN_TOES:
         return gain > 0
     rise = half.distortion / max(kept.distortion, 1e-12) - 1.0
