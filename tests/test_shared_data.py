@@ -74,6 +74,24 @@ def test_shipped_faust_alignments_face_like_tr_reg_000(data_root):
     assert errors[worst] < 30.0, (worst, errors[worst])
 
 
+def test_faust_people_stand_with_their_feet_ahead_in_their_frames(data_root):
+    # the prior behind the half-turn check's feet (matching.HALF_TURN_TOES): every FAUST_r
+    # shape, in the shipped file's frame, has its toes ahead of its ankles (0.014-0.09 of
+    # its height, 2026-12-25), and half-turned, behind them
+    from fmapjax import align, frames
+    from fmapjax.data import datasets, prepare
+
+    table = frames.load_alignments(prepare.alignment_file("FAUST_r"))
+    ahead = {n: align.toes_ahead(align.apply(datasets.load_shape("FAUST_r", n, data_root), a))
+             for n, a in table.items()}
+    assert len(ahead) == 100
+    least = min(ahead, key=ahead.get)
+    assert ahead[least] > 0.01, (least, ahead[least])
+    turned = align.apply(datasets.load_shape("FAUST_r", least, data_root),
+                         frames.Alignment(frames.HALF_TURN @ table[least].rotation, 1.0, ""))
+    assert align.toes_ahead(turned) == pytest.approx(-ahead[least], abs=1e-6)
+
+
 def test_shipped_smal_alignments_frame_every_test_animal(data_root):
     # SMAL_r's file (axiomatic maps to 00028740_ferrari and 4 other animals, their
     # consensus, a whole-body fit on the first animal model's learned map): an entry for
