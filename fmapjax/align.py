@@ -121,8 +121,7 @@ def toe_offset(x: np.ndarray, w: np.ndarray, up: np.ndarray, forward: np.ndarray
 def toes_ahead(mesh: Mesh) -> float:
     """`toe_offset` of `mesh` as it stands (up +y, facing +z), as a share of its height:
     > 0 when its feet point forward. FAUST_r's 100 shapes in their alignment file's frames
-    give 0.014–0.09; SCAPE_a's 20 test shapes −0.05–0.12 (4 below 0: poses with a foot
-    lifted or the knees bent; 2026-12-25)."""
+    give 0.014–0.122; SCAPE_a's 20 test shapes −0.051–0.30 (4 below 0; 2026-12-25)."""
     w = vertex_weights(mesh)
     x = mesh.vertices - (w[:, None] * mesh.vertices).sum(0)
     up = np.array([0.0, 1, 0])

@@ -58,7 +58,7 @@ HALF_TURN_CHECK_BELOW = 0.15
 # docs/LAB_NOTES.md) the feet pointed the right way on all 22 FAUST_r frames (0.020–0.051
 # kept, −0.045 and −0.047 turned); they mend 087 → 095's 8k copy (+0.039) and SCAPE_a
 # mesh065 → 071 (−0.057). Alone they broke mesh062 → 064's anisotropic copy (+0.087 as
-# wrongly framed: mesh064 stands with its toes behind its ankles, −0.025 in its own frame),
+# wrongly framed; mesh064 reads −0.025 in the alignment file's frame),
 # whose half-turned map keeps 0.325 more orientation; of all the frames recorded since
 # 2026-12-24, the two with gains over 0.2 were right half-turned, the next (0.171, both maps
 # wrong) kept. Wrong decisions: 2 of 72 against 4.

@@ -305,8 +305,8 @@ def test_a_human_s_feet_settle_the_half_turn_where_the_axiomatic_map_does_not():
     kept, half, gaps = S(0.64, 0.145), S(0.748, 0.241), (0.184, 0.169)
     assert not matching.half_turn_wins(kept, half, gaps)
     assert matching.half_turn_wins(kept, half, gaps, toes=-0.057)
-    # SCAPE_a mesh062 -> 064's anisotropic copy: wrongly framed, the feet read +0.087 (this
-    # pose's toes lie behind its ankles), and the half-turned map (2.3 against 54.1) keeps
+    # SCAPE_a mesh062 -> 064's anisotropic copy: wrongly framed, the feet read +0.087
+    # (mesh064: -0.025 in its file frame), and the half-turned map (2.3 against 54.1) keeps
     # 0.325 more orientation: so much that the feet yield
     assert matching.half_turn_wins(S(0.651, 0.089), S(0.976, 0.103), (0.088, 0.232),
                                    toes=0.087)

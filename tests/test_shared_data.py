@@ -76,7 +76,7 @@ def test_shipped_faust_alignments_face_like_tr_reg_000(data_root):
 
 def test_faust_people_stand_with_their_feet_ahead_in_their_frames(data_root):
     # the prior behind the half-turn check's feet (matching.HALF_TURN_TOES): every FAUST_r
-    # shape, in the shipped file's frame, has its toes ahead of its ankles (0.014-0.09 of
+    # shape, in the shipped file's frame, has its toes ahead of its ankles (0.014-0.122 of
     # its height, 2026-12-25), and half-turned, behind them
     from fmapjax import align, frames
     from fmapjax.data import datasets, prepare
