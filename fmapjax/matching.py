@@ -54,14 +54,10 @@ HALF_TURN_CHECK_BELOW = 0.15
 # height): at HALF_TURN_TOES or more the frame is kept (the turn would point them
 # backwards) unless the half-turned map keeps HALF_TURN_GAIN_OVER_FEET more orientation; at
 # −HALF_TURN_TOES or less the half-turned map is taken where it keeps more orientation at
-# all. On 72 low-confidence frames re-recorded with the feet (22 FAUST_r, 50 SCAPE_a;
-# docs/LAB_NOTES.md) the feet pointed the right way on all 22 FAUST_r frames (0.020–0.051
-# kept, −0.045 and −0.047 turned); they mend 087 → 095's 8k copy (+0.039) and SCAPE_a
-# mesh065 → 071 (−0.057). Alone they broke mesh062 → 064's anisotropic copy (+0.087 as
-# wrongly framed; mesh064 reads −0.025 in the alignment file's frame),
-# whose half-turned map keeps 0.325 more orientation; of all the frames recorded since
-# 2026-12-24, the two with gains over 0.2 were right half-turned, the next (0.171, both maps
-# wrong) kept. Wrong decisions: 2 of 72 against 4.
+# all. Why: on all 22 FAUST_r frames of 72 re-recorded low-confidence frames the feet
+# pointed the right way; the yield, 0.2, lies between the two largest gains recorded (0.23
+# and 0.325, both right half-turned) and the next (0.171, rightly kept). Wrong decisions:
+# 2 of 72 against 4 (docs/LAB_NOTES.md, "The feet in the half-turn check").
 HALF_TURN_REFEREE_RATIO = 3.0
 HALF_TURN_GAIN_PER_RISE = 0.75
 HALF_TURN_TOES = 0.02
