@@ -24,7 +24,8 @@ from fmapjax.config import AxiomaticConfig
 from fmapjax.data.prepare import Shape
 from fmapjax.errors import InputError
 from fmapjax.frames import HALF_TURN, IDENTITY, Alignment
-from fmapjax.mesh import Mesh, area, one_piece, pieces_above, read_mesh, vertex_weights
+from fmapjax.mesh import (Mesh, area, one_piece, pieces_above, read_mesh, rotation_matrix,
+                          vertex_weights)
 from fmapjax.model import SHIPPED_PARTIAL, Model, is_saved
 from fmapjax.model import load as load_model
 from fmapjax.pipeline import match_axiomatic
@@ -39,29 +40,25 @@ HALF_TURN_CHECK_BELOW = 0.15
 # nearer one of the two learned maps (`align.map_disagreement` this many times smaller),
 # the nearer one is kept. Else the half-turned map is taken where it keeps more orientation
 # (`quality.score`) by at least HALF_TURN_GAIN_PER_RISE times its relative rise in geodesic
-# distortion, if any. Set on 95 low-confidence frames (23 FAUST_r and 12 SCAPE_a test
-# pairs and their remeshed copies, framed with and without the refit's area weights;
-# docs/LAB_NOTES.md): the axiomatic referee alone (the rule until 2026-12-25) chose wrong
-# on 13, its wrong maps (errors 24–42) lying up to 2.6x nearer the wrong learned map;
-# orientation alone on 6 (FAUST_r tr_reg_087 → 095 gains 0.03–0.08 half-turned, for 6–44%
-# more distortion); both scores together on 4 (SCAPE_a mesh062 → 064's anisotropic copy,
-# right half-turned, keeps 0.33 more orientation for 16% more distortion); this rule on
-# none. On all 204 frames recorded, held-out ones and those met through the command
-# included, it chose wrong on 6 (the old rule on 31, orientation alone on 10), among them
-# FAUST_r 087 → 095's 8k copy, whose right map loses on both scores and the axiomatic map
-# sides with it by 1.6x only: no rule on these readings gets every frame.
-# For humans the feet then have a say (`align.toes_ahead` of TGT as framed, a share of its
-# height): at HALF_TURN_TOES or more the frame is kept (the turn would point them
-# backwards) unless the half-turned map keeps HALF_TURN_GAIN_OVER_FEET more orientation; at
-# −HALF_TURN_TOES or less the half-turned map is taken where it keeps more orientation at
-# all. Why: on all 22 FAUST_r frames of 72 re-recorded low-confidence frames the feet
-# pointed the right way; the yield, 0.2, lies between the two largest gains recorded (0.23
-# and 0.325, both right half-turned) and the next (0.171, rightly kept). Wrong decisions:
-# 2 of 72 against 4 (docs/LAB_NOTES.md, "The feet in the half-turn check").
+# distortion, if any. For humans the feet then have a say (`align.toes_ahead` of TGT as
+# framed, a share of its height): at HALF_TURN_TOES or more the frame is kept (the turn
+# would point them backwards) unless the half-turned map keeps HALF_TURN_GAIN_OVER_FEET
+# more orientation; at −HALF_TURN_TOES or less the half-turned map is taken where it keeps
+# more orientation at all. Each side is read at the yaw of HALF_TURN_YAWS where its map
+# keeps the most orientation: a frame one agreement step (30°) off gives a poor map that
+# the half turn beat (FAUST_r tr_reg_087 → 098: kept 0.56 at 0°, 0.91 at −30°).
+# Why these values (docs/LAB_NOTES.md, "The half-turn check read at each side's best
+# yaw"): on 131 recorded low-confidence frames (73 from 20 FAUST_r and 12 SCAPE_a test
+# pairs and their remeshed copies, 58 from FAUST_r's 190 test pairs) this rule chose wrong
+# on 1, read at 0° on 5 (the axiomatic referee alone, the rule until 2026-12-25, on 31 of
+# an earlier 204). The feet's yield, re-read at the best yaws, lies between the largest
+# gain of a rightly kept map (0.078) and the one right half-turned map whose feet point
+# forward as framed (0.188); the referee ratio between 2.6 (the largest wrong) and 3.2.
 HALF_TURN_REFEREE_RATIO = 3.0
 HALF_TURN_GAIN_PER_RISE = 0.75
 HALF_TURN_TOES = 0.02
-HALF_TURN_GAIN_OVER_FEET = 0.2
+HALF_TURN_GAIN_OVER_FEET = 0.13
+HALF_TURN_YAWS = (-30.0, 0.0, 30.0)
 # The default keeps its learned map unless the axiomatic map is both more orthogonal
 # (`quality.fmap_orthogonality`) and more rigid (`quality.rigid_residual`), among the maps
 # that keep orientation ('dominance'). Orthogonality alone (the rule until 2026-12-24)
@@ -204,30 +201,47 @@ def _half_turn_check(model: Model, tgt: Mesh, learned: _Learned, feats1, zoomout
                      cache_dir, say, intrinsic: np.ndarray | None = None) -> _Learned:
     """`learned`, or the learned map with TGT half-turned about up where that one is the
     right one (`half_turn_wins`, read against the axiomatic map `intrinsic` and, for a
-    human model, TGT's feet)."""
+    human model, TGT's feet as framed). Each side is read at the yaw of HALF_TURN_YAWS
+    where its map keeps the most orientation; the side chosen is returned at yaw 0, for
+    the agreement check to turn."""
     a = learned.a_tgt
-    turned = Alignment(HALF_TURN @ a.rotation, a.confidence, a.method + "+half-turn")
     s1 = learned.s1
-    other = _with_tgt_frame(model, tgt, learned, turned, feats1, zoomout, cache_dir)
-    kept_map, half_map = learned.best, other.best
-    kept = quality.score(kept_map, s1.mesh, learned.s2.mesh)
-    half = quality.score(half_map, s1.mesh, other.s2.mesh)
+    referee = intrinsic is not None and quality.orientation_share(
+        intrinsic, s1.mesh, learned.s2.mesh) >= 0.5
+    sides = {}
+    for side, base in (("kept", a.rotation), ("half-turned", HALF_TURN @ a.rotation)):
+        frames = {}
+        for yaw in HALF_TURN_YAWS:
+            if side == "kept" and yaw == 0:
+                frames[yaw] = learned
+            else:
+                turned = Alignment(rotation_matrix("y", yaw) @ base, a.confidence,
+                                   a.method + ("+half-turn" if side != "kept" else "")
+                                   + (f"{yaw:+.0f}" if yaw else ""))
+                frames[yaw] = _with_tgt_frame(model, tgt, learned, turned, feats1, zoomout,
+                                              cache_dir)
+        orientation = {yaw: quality.orientation_share(f.best, s1.mesh, f.s2.mesh)
+                       for yaw, f in frames.items()}
+        yaw = max(orientation, key=orientation.get)
+        read = frames[yaw]
+        gap = (align.map_disagreement(read.best, intrinsic, s1.mesh.vertices,
+                                      vertex_weights(read.s2.mesh)) if referee else None)
+        sides[side] = (frames[0], yaw, quality.score(read.best, s1.mesh, read.s2.mesh), gap)
+    (kept_frame, kept_yaw, kept, kept_gap) = sides["kept"]
+    (half_frame, half_yaw, half, half_gap) = sides["half-turned"]
+    gaps = (kept_gap, half_gap) if referee else None
     line = (f"  TGT frame confidence {a.confidence:.2f}: half turned about up, the learned map "
-            f"keeps orientation {half.orientation:.2f} against {kept.orientation:.2f}, "
-            f"distortion {half.distortion:.3f} against {kept.distortion:.3f}")
-    gaps = None
-    if intrinsic is not None and quality.orientation_share(intrinsic, s1.mesh,
-                                                           learned.s2.mesh) >= 0.5:
-        w = vertex_weights(learned.s2.mesh)
-        gaps = tuple(align.map_disagreement(p2p, intrinsic, s1.mesh.vertices, w)
-                     for p2p in (kept_map, half_map))
+            f"keeps orientation {half.orientation:.2f} (yaw {half_yaw:+.0f}) against "
+            f"{kept.orientation:.2f} (yaw {kept_yaw:+.0f}), distortion {half.distortion:.3f} "
+            f"against {kept.distortion:.3f}")
+    if gaps is not None:
         line += f"; off the axiomatic map {gaps[1]:.3f} against {gaps[0]:.3f}"
     toes = align.toes_ahead(learned.s2.mesh) if model.human_rules else None
     if toes is not None:
         line += f"; feet ahead by {toes:+.3f} of the height"
     better = half_turn_wins(kept, half, gaps, toes)
     say(line + (" -> turned" if better else " -> kept"))
-    return other if better else learned
+    return half_frame if better else kept_frame
 
 
 def src_rotation(src: Mesh, model: Model, cache_dir=None) -> Alignment:
