@@ -319,6 +319,34 @@ def test_a_human_s_feet_settle_the_half_turn_where_the_axiomatic_map_does_not():
                                    toes=0.002)
 
 
+def test_the_half_turn_check_reads_each_side_at_its_best_yaw():
+    # (kept, half-turned, gaps, feet) read at 0 degrees and at each side's best yaw of
+    # -30, 0, +30 (matching.HALF_TURN_YAWS), measured 2026-12-25 (docs/LAB_NOTES.md)
+    S = quality.Score
+    # FAUST_r tr_reg_087 -> 098: the refit leaves TGT 30 degrees off, where the right map
+    # keeps little orientation (0.56, error 27.3); at -30 it keeps 0.91. Read at 0 the
+    # half-turned map (36.3) wins; read at the best yaws it does not, and the agreement
+    # check then turns the kept frame to a map of 4.3
+    feet = 0.005
+    assert matching.half_turn_wins(S(0.559, 0.177), S(0.905, 0.100), (0.162, 0.226), feet)
+    assert not matching.half_turn_wins(S(0.914, 0.122), S(0.905, 0.100), (0.148, 0.226), feet)
+    # SCAPE_a mesh062 -> 064's anisotropic copy, wrongly framed with its feet ahead
+    # (+0.087): read at the best yaws the right, half-turned map keeps 0.188 more
+    # orientation, past the feet's yield (the largest gain of a rightly kept map: 0.078)
+    assert matching.half_turn_wins(S(0.788, 0.093), S(0.976, 0.103), (0.090, 0.232), 0.087)
+
+
+def test_a_frame_one_step_off_is_not_half_turned(data_root, shared_cache):
+    # FAUST_r tr_reg_087 -> tr_reg_098 as stored (frame confidence 0.05): read at yaw 0 the
+    # check half-turned the map (36.3); read at each side's best yaw it keeps the frame and
+    # the agreement check turns it +30 degrees: 4.3 (2026-12-25)
+    result, lines, error = _match_pair(data_root, shared_cache,
+                                       names=("tr_reg_087", "tr_reg_098"))
+    check = [line for line in lines if "half turned about up" in line]
+    assert len(check) == 1 and check[0].endswith("-> kept"), lines
+    assert error(result.p2p_21) < 8.0, result.method
+
+
 def test_a_coarse_copy_is_not_half_turned_by_a_wrong_axiomatic_map(data_root, shared_cache):
     # FAUST_r tr_reg_087 -> tr_reg_095 with TGT remeshed to ~2000 vertices (the remeshing
     # benchmark's copy): the frame's confidence is low (0.12) and the axiomatic map wrong
