@@ -50,10 +50,10 @@ HALF_TURN_CHECK_BELOW = 0.15
 # Why these values (docs/LAB_NOTES.md, "The half-turn check read at each side's best
 # yaw"): on 131 recorded low-confidence frames (73 from 20 FAUST_r and 12 SCAPE_a test
 # pairs and their remeshed copies, 58 from FAUST_r's 190 test pairs) this rule chose wrong
-# on 1, read at 0° on 5 (the axiomatic referee alone, the rule until 2026-12-25, on 31 of
-# an earlier 204). The feet's yield, re-read at the best yaws, lies between the largest
-# gain of a rightly kept map (0.078) and the one right half-turned map whose feet point
-# forward as framed (0.188); the referee ratio between 2.6 (the largest wrong) and 3.2.
+# on 1, the same rule read at 0° on 5. The feet's yield lies between the largest gain of a
+# rightly kept map with its feet forward (0.078) and the one right half-turned map whose
+# feet point forward as framed (0.188); the referee ratio between 2.6 (the largest wrong)
+# and 3.2 (the smallest right that the scores would get wrong).
 HALF_TURN_REFEREE_RATIO = 3.0
 HALF_TURN_GAIN_PER_RISE = 0.75
 HALF_TURN_TOES = 0.02
