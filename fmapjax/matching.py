@@ -44,20 +44,23 @@ HALF_TURN_CHECK_BELOW = 0.15
 # framed, a share of its height): at HALF_TURN_TOES or more the frame is kept (the turn
 # would point them backwards) unless the half-turned map keeps HALF_TURN_GAIN_OVER_FEET
 # more orientation; at −HALF_TURN_TOES or less the half-turned map is taken where it keeps
-# more orientation at all. Each side is read at the yaw of HALF_TURN_YAWS where its map
-# keeps the most orientation: a frame one agreement step (30°) off gives a poor map that
-# the half turn beat (FAUST_r tr_reg_087 → 098: kept 0.56 at 0°, 0.91 at −30°).
-# Why these values (docs/LAB_NOTES.md, "The half-turn check read at each side's best
-# yaw"): on 131 recorded low-confidence frames (73 from 20 FAUST_r and 12 SCAPE_a test
-# pairs and their remeshed copies, 58 from FAUST_r's 190 test pairs) this rule chose wrong
-# on 1, the same rule read at 0° on 5. The feet's yield lies between the largest gain of a
-# rightly kept map with its feet forward (0.078) and the one right half-turned map whose
-# feet point forward as framed (0.188); the referee ratio between 2.6 (the largest wrong)
-# and 3.2 (the smallest right that the scores would get wrong).
+# more orientation at all. Set on 95 low-confidence frames and checked on 72 re-recorded
+# ones (docs/LAB_NOTES.md, "The half-turn check refereed only where..." and "The feet in
+# the half-turn check"): the referee's ratio lies between 2.6 (the largest wrong) and 3.2;
+# the feet's yield between the largest gains recorded right half-turned (0.23, 0.325) and
+# the next, rightly kept (0.171).
+# The rule is read with TGT at each yaw of HALF_TURN_YAWS, and the majority decides: where
+# the refit leaves TGT one agreement step (30°) off, the right map keeps little
+# orientation there and a half turn beat it (FAUST_r tr_reg_087 → 098: kept 0.56 at 0°,
+# 0.91 at −30°; 36.3 turned, 4.3 kept). On 153 recorded frames (20 FAUST_r and 12 SCAPE_a
+# test pairs and their remeshed copies, FAUST_r's 190 test pairs, SCAPE_a's 45; docs/
+# LAB_NOTES.md, "The half-turn check read at three yaws") the vote chose wrong on 3, each
+# also wrong read at 0° alone, which chose wrong on 7. Reading each side at its best yaw
+# instead chose wrong on 3–4 and half-turned SCAPE_a mesh062 → 068 (2.3 → 53.8).
 HALF_TURN_REFEREE_RATIO = 3.0
 HALF_TURN_GAIN_PER_RISE = 0.75
 HALF_TURN_TOES = 0.02
-HALF_TURN_GAIN_OVER_FEET = 0.13
+HALF_TURN_GAIN_OVER_FEET = 0.2
 HALF_TURN_YAWS = (-30.0, 0.0, 30.0)
 # The default keeps its learned map unless the axiomatic map is both more orthogonal
 # (`quality.fmap_orthogonality`) and more rigid (`quality.rigid_residual`), among the maps
@@ -197,51 +200,54 @@ def half_turn_wins(kept: quality.Score, half: quality.Score,
     return gain > 0 and gain >= HALF_TURN_GAIN_PER_RISE * rise
 
 
+def half_turn_wins_by_vote(reads) -> bool:
+    """Whether most of `reads`, one (kept, half, gaps, toes) per yaw of TGT (the arguments
+    of `half_turn_wins`), say the half-turned map is the right one."""
+    return 2 * sum(half_turn_wins(*read) for read in reads) > len(reads)
+
+
 def _half_turn_check(model: Model, tgt: Mesh, learned: _Learned, feats1, zoomout: bool,
                      cache_dir, say, intrinsic: np.ndarray | None = None) -> _Learned:
     """`learned`, or the learned map with TGT half-turned about up where that one is the
-    right one (`half_turn_wins`, read against the axiomatic map `intrinsic` and, for a
-    human model, TGT's feet as framed). Each side is read at the yaw of HALF_TURN_YAWS
-    where its map keeps the most orientation; the side chosen is returned at yaw 0, for
-    the agreement check to turn."""
+    right one: `half_turn_wins` (read against the axiomatic map `intrinsic` and, for a
+    human model, TGT's feet) at each yaw of HALF_TURN_YAWS, the majority deciding. The
+    side chosen is returned at yaw 0, for the agreement check to turn."""
     a = learned.a_tgt
     s1 = learned.s1
     referee = intrinsic is not None and quality.orientation_share(
         intrinsic, s1.mesh, learned.s2.mesh) >= 0.5
-    sides = {}
-    for side, base in (("kept", a.rotation), ("half-turned", HALF_TURN @ a.rotation)):
-        frames = {}
-        for yaw in HALF_TURN_YAWS:
-            if side == "kept" and yaw == 0:
-                frames[yaw] = learned
-            else:
-                turned = Alignment(rotation_matrix("y", yaw) @ base, a.confidence,
-                                   a.method + ("+half-turn" if side != "kept" else "")
-                                   + (f"{yaw:+.0f}" if yaw else ""))
-                frames[yaw] = _with_tgt_frame(model, tgt, learned, turned, feats1, zoomout,
-                                              cache_dir)
-        orientation = {yaw: quality.orientation_share(f.best, s1.mesh, f.s2.mesh)
-                       for yaw, f in frames.items()}
-        yaw = max(orientation, key=orientation.get)
-        read = frames[yaw]
-        gap = (align.map_disagreement(read.best, intrinsic, s1.mesh.vertices,
-                                      vertex_weights(read.s2.mesh)) if referee else None)
-        sides[side] = (frames[0], yaw, quality.score(read.best, s1.mesh, read.s2.mesh), gap)
-    (kept_frame, kept_yaw, kept, kept_gap) = sides["kept"]
-    (half_frame, half_yaw, half, half_gap) = sides["half-turned"]
-    gaps = (kept_gap, half_gap) if referee else None
-    line = (f"  TGT frame confidence {a.confidence:.2f}: half turned about up, the learned map "
-            f"keeps orientation {half.orientation:.2f} (yaw {half_yaw:+.0f}) against "
-            f"{kept.orientation:.2f} (yaw {kept_yaw:+.0f}), distortion {half.distortion:.3f} "
-            f"against {kept.distortion:.3f}")
-    if gaps is not None:
-        line += f"; off the axiomatic map {gaps[1]:.3f} against {gaps[0]:.3f}"
-    toes = align.toes_ahead(learned.s2.mesh) if model.human_rules else None
-    if toes is not None:
-        line += f"; feet ahead by {toes:+.3f} of the height"
-    better = half_turn_wins(kept, half, gaps, toes)
-    say(line + (" -> turned" if better else " -> kept"))
-    return half_frame if better else kept_frame
+    reads, lines = [], []
+    for yaw in HALF_TURN_YAWS:
+        turn = rotation_matrix("y", yaw)
+        frames = [learned if yaw == 0 else _with_tgt_frame(
+            model, tgt, learned, Alignment(turn @ a.rotation, a.confidence,
+                                           a.method + f"{yaw:+.0f}"),
+            feats1, zoomout, cache_dir)]
+        frames.append(_with_tgt_frame(
+            model, tgt, learned, Alignment(turn @ HALF_TURN @ a.rotation, a.confidence,
+                                           a.method + "+half-turn"
+                                           + (f"{yaw:+.0f}" if yaw else "")),
+            feats1, zoomout, cache_dir))
+        kept, half = (quality.score(f.best, s1.mesh, f.s2.mesh) for f in frames)
+        gaps = tuple(align.map_disagreement(f.best, intrinsic, s1.mesh.vertices,
+                                            vertex_weights(f.s2.mesh))
+                     for f in frames) if referee else None
+        toes = align.toes_ahead(frames[0].s2.mesh) if model.human_rules else None
+        reads.append((kept, half, gaps, toes))
+        if yaw == 0:
+            zero = frames
+        lines.append(f"yaw {yaw:+.0f}: orientation {half.orientation:.2f} against "
+                    f"{kept.orientation:.2f}, distortion {half.distortion:.3f} against "
+                    f"{kept.distortion:.3f}"
+                    + (f", off the axiomatic map {gaps[1]:.3f} against {gaps[0]:.3f}"
+                       if gaps else "")
+                    + (f", feet ahead {toes:+.3f}" if toes is not None else "")
+                    + (" (turn)" if half_turn_wins(*reads[-1]) else " (keep)"))
+    better = half_turn_wins_by_vote(reads)
+    say(f"  TGT frame confidence {a.confidence:.2f}: half turned about up, the learned map "
+        "keeps (half-turned against as framed) " + "; ".join(lines)
+        + (" -> turned" if better else " -> kept"))
+    return zero[1] if better else zero[0]
 
 
 def src_rotation(src: Mesh, model: Model, cache_dir=None) -> Alignment:

@@ -319,27 +319,37 @@ def test_a_human_s_feet_settle_the_half_turn_where_the_axiomatic_map_does_not():
                                    toes=0.002)
 
 
-def test_the_half_turn_check_reads_each_side_at_its_best_yaw():
-    # (kept, half-turned, gaps, feet) read at 0 degrees and at each side's best yaw of
-    # -30, 0, +30 (matching.HALF_TURN_YAWS), measured 2026-12-25 (docs/LAB_NOTES.md)
+def test_the_half_turn_check_is_decided_by_a_vote_over_three_yaws():
+    # (kept, half-turned, gaps, feet) with TGT at yaws -30, 0, +30 (matching.HALF_TURN_YAWS),
+    # measured 2026-12-25 (docs/LAB_NOTES.md, "The half-turn check read at three yaws")
     S = quality.Score
     # FAUST_r tr_reg_087 -> 098: the refit leaves TGT 30 degrees off, where the right map
-    # keeps little orientation (0.56, error 27.3); at -30 it keeps 0.91. Read at 0 the
-    # half-turned map (36.3) wins; read at the best yaws it does not, and the agreement
-    # check then turns the kept frame to a map of 4.3
-    feet = 0.005
-    assert matching.half_turn_wins(S(0.559, 0.177), S(0.905, 0.100), (0.162, 0.226), feet)
-    assert not matching.half_turn_wins(S(0.914, 0.122), S(0.905, 0.100), (0.148, 0.226), feet)
-    # SCAPE_a mesh062 -> 064's anisotropic copy, wrongly framed with its feet ahead
-    # (+0.087): read at the best yaws the right, half-turned map keeps 0.188 more
-    # orientation, past the feet's yield (the largest gain of a rightly kept map: 0.078)
-    assert matching.half_turn_wins(S(0.788, 0.093), S(0.976, 0.103), (0.090, 0.232), 0.087)
+    # keeps little orientation (0.56, error 27.3) and the half-turned one (36.3) wins; at
+    # -30 and +30 the kept map wins, and the agreement check then turns it to 4.3
+    reads = [(S(0.914, 0.122), S(0.886, 0.124), (0.148, 0.229), -0.015),
+             (S(0.559, 0.177), S(0.905, 0.100), (0.162, 0.226), 0.005),
+             (S(0.876, 0.085), S(0.847, 0.088), (0.119, 0.231), 0.024)]
+    assert [matching.half_turn_wins(*r) for r in reads] == [False, True, False]
+    assert not matching.half_turn_wins_by_vote(reads)
+    # SCAPE_a mesh062 -> 068, right as framed (2.3 against 53.8): one yaw's half-turned map
+    # keeps more orientation (0.976) than any kept one, and the feet read backwards; the
+    # other two yaws keep it. Read at each side's best yaw, the check turned it
+    reads = [(S(0.969, 0.086), S(0.816, 0.091), (0.139, 0.165), -0.240),
+             (S(0.967, 0.088), S(0.812, 0.090), (0.140, 0.165), -0.154),
+             (S(0.905, 0.090), S(0.976, 0.094), (0.149, 0.173), -0.026)]
+    assert not matching.half_turn_wins_by_vote(reads)
+    # SCAPE_a mesh062 -> 064's anisotropic copy, right half-turned (2.3 against 54.1):
+    # every yaw turns it, whichever way the feet read
+    reads = [(S(0.682, 0.091), S(0.954, 0.102), (0.092, 0.232), 0.225),
+             (S(0.651, 0.089), S(0.976, 0.103), (0.088, 0.232), 0.087),
+             (S(0.788, 0.093), S(0.974, 0.095), (0.090, 0.236), -0.075)]
+    assert matching.half_turn_wins_by_vote(reads)
 
 
 def test_a_frame_one_step_off_is_not_half_turned(data_root, shared_cache):
-    # FAUST_r tr_reg_087 -> tr_reg_098 as stored (frame confidence 0.05): read at yaw 0 the
-    # check half-turned the map (36.3); read at each side's best yaw it keeps the frame and
-    # the agreement check turns it +30 degrees: 4.3 (2026-12-25)
+    # FAUST_r tr_reg_087 -> tr_reg_098 as stored (frame confidence 0.05): read at yaw 0 alone
+    # the check half-turned the map (36.3); by the vote over three yaws it keeps the frame
+    # and the agreement check turns it +30 degrees: 4.3 (2026-12-25)
     result, lines, error = _match_pair(data_root, shared_cache,
                                        names=("tr_reg_087", "tr_reg_098"))
     check = [line for line in lines if "half turned about up" in line]
