@@ -52,11 +52,11 @@ HALF_TURN_CHECK_BELOW = 0.15
 # The rule is read with TGT at each yaw of HALF_TURN_YAWS, and the majority decides: where
 # the refit leaves TGT one agreement step (30°) off, the right map keeps little
 # orientation there and a half turn beat it (FAUST_r tr_reg_087 → 098: kept 0.56 at 0°,
-# 0.91 at −30°; 36.3 turned, 4.3 kept). On 153 recorded frames (20 FAUST_r and 12 SCAPE_a
-# test pairs and their remeshed copies, FAUST_r's 190 test pairs, SCAPE_a's 45; docs/
-# LAB_NOTES.md, "The half-turn check read at three yaws") the vote chose wrong on 3, each
-# also wrong read at 0° alone, which chose wrong on 7. Reading each side at its best yaw
-# instead chose wrong on 3–4 and half-turned SCAPE_a mesh062 → 068 (2.3 → 53.8).
+# 0.91 at −30°; 36.3 turned, 4.3 kept). On 160 recorded low-confidence frames (20 FAUST_r
+# and 12 SCAPE_a test pairs and their remeshed copies, FAUST_r's 190 test pairs, SCAPE_a's
+# 45; docs/LAB_NOTES.md, "The half-turn check read at three yaws") the vote chose wrong on
+# 3, each also wrong read at 0° alone, which chose wrong on 7. Reading each side at its
+# best yaw instead chose wrong on 3–4, among them SCAPE_a mesh062 → 068 (2.3 → 53.8).
 HALF_TURN_REFEREE_RATIO = 3.0
 HALF_TURN_GAIN_PER_RISE = 0.75
 HALF_TURN_TOES = 0.02
