@@ -45,8 +45,9 @@ HALF_TURN_CHECK_BELOW = 0.15
 # would point them backwards) unless the half-turned map keeps HALF_TURN_GAIN_OVER_FEET
 # more orientation; at −HALF_TURN_TOES or less the half-turned map is taken where it keeps
 # more orientation at all. Set on 95 low-confidence frames and checked on 72 re-recorded
-# ones (docs/LAB_NOTES.md, "The half-turn check refereed only where..." and "The feet in
-# the half-turn check"): the referee's ratio lies between 2.6 (the largest wrong) and 3.2;
+# ones (docs/LAB_NOTES.md, "The half-turn check refereed only where the axiomatic map
+# clearly sides" and "The feet in the half-turn check"): the referee's ratio lies between
+# 2.6 (the largest wrong) and 3.2;
 # the feet's yield between the largest gains recorded right half-turned (0.23, 0.325) and
 # the next, rightly kept (0.171).
 # The rule is read with TGT at each yaw of HALF_TURN_YAWS, and the majority decides: where
