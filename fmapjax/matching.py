@@ -217,6 +217,7 @@ def _half_turn_check(model: Model, tgt: Mesh, learned: _Learned, feats1, zoomout
     s1 = learned.s1
     referee = intrinsic is not None and quality.orientation_share(
         intrinsic, s1.mesh, learned.s2.mesh) >= 0.5
+    weights = vertex_weights(learned.s2.mesh)  # a turn of TGT leaves them as they are
     reads, lines = [], []
     for yaw in HALF_TURN_YAWS:
         turn = rotation_matrix("y", yaw)
@@ -230,8 +231,7 @@ def _half_turn_check(model: Model, tgt: Mesh, learned: _Learned, feats1, zoomout
                                            + (f"{yaw:+.0f}" if yaw else "")),
             feats1, zoomout, cache_dir))
         kept, half = (quality.score(f.best, s1.mesh, f.s2.mesh) for f in frames)
-        gaps = tuple(align.map_disagreement(f.best, intrinsic, s1.mesh.vertices,
-                                            vertex_weights(f.s2.mesh))
+        gaps = tuple(align.map_disagreement(f.best, intrinsic, s1.mesh.vertices, weights)
                      for f in frames) if referee else None
         toes = align.toes_ahead(frames[0].s2.mesh) if model.human_rules else None
         reads.append((kept, half, gaps, toes))
